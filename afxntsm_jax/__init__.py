@@ -1,0 +1,23 @@
+"""afxntsm-jax: a differentiable simulator of robot manipulators under fixed-time
+sliding-mode fault-tolerant control (FxNTSM / AFxNTSM), with gain auto-tuning.
+
+float64 is not switched on by importing this package: enable it with
+``jax.config.update("jax_enable_x64", True)`` (the CLI does).
+"""
+
+from . import _numerics as numerics
+from ._batch import BatchResult, broadcast_system, simulate_batch
+from ._closed_loop import ClosedLoop, Outputs
+from ._controllers import DEFAULT_XI, AbstractController, AbstractFixedTimeSMC, AFxNTSM, ControlOutput, FxNTSM, computed_torque
+from ._faults import ActuatorFault, gain_fault, no_fault
+from ._metrics import Metrics
+from ._plant import TwoLinkArm, paper_plant
+from ._presets import (
+    CONTROLLERS, PAPER_DQ0, PAPER_GAINS, PAPER_LAMBDA, PAPER_Q0,
+    gain_names, gains, make_controller, paper_system, set_gains,
+)
+from ._reference import Disturbance, PaperReference
+from ._simulate import STATUS, SimOptions, Solution, Trajectory, cast, rollout, simulate
+from ._sliding import FixedTimeSurface
+
+__version__ = "0.1.0"

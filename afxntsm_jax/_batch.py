@@ -1,0 +1,124 @@
+"""Batched simulation: vmap of `rollout`, in chunks, sharded over local devices (SPEC §4)."""
+
+import sys
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from ._metrics import Metrics
+from ._simulate import OK, SimOptions, _check_state, cast, rollout
+
+
+class BatchResult(NamedTuple):
+    """Per-member metrics (leading axis B, NumPy) and integer status (see `STATUS`).
+
+    Metrics of members whose status is not "ok" are NaN.
+    """
+
+    metrics: Metrics
+    status: np.ndarray
+
+    @property
+    def ok(self) -> np.ndarray:
+        return self.status == OK
+
+
+def broadcast_system(system, batch_size: int):
+    """Gives every array leaf of ``system`` a leading batch axis of size ``batch_size``.
+
+    Replace individual leaves afterwards, e.g.
+    ``eqx.tree_at(lambda s: s.fault.t_f, broadcast_system(sys, B), t_fs)``, and
+    pass ``system_axis=0`` to `simulate_batch`.
+    """
+    return jax.tree_util.tree_map(
+        lambda x: jnp.broadcast_to(x, (batch_size,) + jnp.shape(x)) if eqx.is_array(x) else x, system
+    )
+
+
+@eqx.filter_jit
+def _rollout_batch(system, q0, dq0, opts, system_axis):
+    def one(s, a, b):
+        metrics, status, _ = rollout(s, a, b, opts)
+        return metrics, status
+
+    return jax.vmap(one, in_axes=(system_axis, 0, 0))(system, q0, dq0)
+
+
+def _take(tree, sl, pad):
+    def f(x):
+        if not eqx.is_array(x):
+            return x
+        x = x[sl]
+        if pad:
+            x = jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)], axis=0)
+        return x
+
+    return jax.tree_util.tree_map(f, tree)
+
+
+def simulate_batch(
+    system,
+    q0,
+    dq0,
+    opts: SimOptions = SimOptions(),
+    *,
+    system_axis=None,
+    chunk_size: int = 4096,
+    dtype=None,
+    progress: bool = False,
+) -> BatchResult:
+    """Simulates B trajectories and returns their metrics, without dense outputs.
+
+    ``q0``, ``dq0``: (B, n). ``system``: one `ClosedLoop` shared by all
+    members (``system_axis=None``), or one whose array leaves all carry a
+    leading batch axis (``system_axis=0``, see `broadcast_system`): initial
+    states, fault times and parameters, plant parameters and gains all batch
+    this way. Members run ``chunk_size`` at a time (memory is bounded by the
+    chunk); each chunk is sharded over all local devices. The last chunk is
+    padded, so one compilation serves every chunk.
+    """
+    n = system.n
+    q0, dq0 = _check_state("q0", q0, n), _check_state("dq0", dq0, n)
+    if q0.ndim != 2 or dq0.shape != q0.shape:
+        raise ValueError(f"q0 and dq0 must both be (B, {n}), got {q0.shape} and {dq0.shape}")
+    if dtype is not None:
+        system, q0, dq0 = cast((system, q0, dq0), dtype)
+    B = q0.shape[0]
+    devices = jax.local_devices()
+    nd = len(devices)
+    cs = max(1, min(chunk_size, B))
+    cs = -(-cs // nd) * nd
+    sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch")) if nd > 1 else None
+
+    starts = range(0, B, cs)
+    if progress:
+        from tqdm.auto import tqdm
+
+        starts = tqdm(starts, desc="simulating", unit="chunk", file=sys.stderr)
+    chunks = []
+    for i in starts:
+        sl = slice(i, min(i + cs, B))
+        pad = cs - (sl.stop - sl.start)
+        args = (_take(q0, sl, pad), _take(dq0, sl, pad))
+        sys_c = _take(system, sl, pad) if system_axis == 0 else system
+        if sharding is not None:
+            args = jax.device_put(args, sharding)
+            if system_axis == 0:
+                sys_c = eqx.filter(sys_c, eqx.is_array)
+                sys_c = eqx.combine(jax.device_put(sys_c, sharding), _take(system, sl, pad))
+        metrics, status = _rollout_batch(sys_c, *args, opts, system_axis)
+        keep = cs - pad
+        chunks.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:keep], (metrics, status)))
+    metrics, status = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, 0), *chunks)
+    bad = status != OK
+
+    def mask(x):
+        x = np.array(x, dtype=np.result_type(x, np.float32))
+        x[bad] = np.nan
+        return x
+
+    return BatchResult(jax.tree_util.tree_map(mask, metrics), status)

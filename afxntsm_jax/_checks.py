@@ -1,0 +1,43 @@
+"""Admissibility checks for gains and options, raised early, naming the value."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def is_concrete(x) -> bool:
+    """True when x has a value now (not a tracer inside jit/grad/vmap)."""
+    return not isinstance(x, jax.core.Tracer)
+
+
+def check(name: str, value, ok, requirement: str, *, allow_inf: bool = False):
+    """Raise ValueError('name must satisfy requirement, got value') unless ok(value).
+
+    NaN is always rejected, ±inf unless ``allow_inf``. Traced values are not
+    checked (they were checked where they were created).
+    """
+    if not is_concrete(value):
+        return
+    v = np.asarray(value)
+    finite = ~np.isnan(v) if allow_inf else np.isfinite(v)
+    if not np.all(finite) or not np.all(ok(v)):
+        shown = v.item() if v.size == 1 else v.tolist()
+        raise ValueError(f"{name} must satisfy {requirement}, got {shown}")
+
+
+def positive(name, value):
+    check(name, value, lambda v: v > 0, f"{name} > 0")
+
+
+def in_unit_interval(name, value):
+    check(name, value, lambda v: (v > 0) & (v < 1), f"0 < {name} < 1")
+
+
+def above_one(name, value):
+    check(name, value, lambda v: v > 1, f"{name} > 1")
+
+
+def array_field(**kwargs):
+    """A dataclass field converted to a JAX array (a leaf that grad and vmap reach)."""
+    return eqx.field(converter=jnp.asarray, **kwargs)

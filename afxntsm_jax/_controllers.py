@@ -1,0 +1,157 @@
+"""FxNTSM (eqs. 17–19) and AFxNTSM (eqs. 30–32) controllers, for n joints.
+
+A controller is an immutable pytree of gains. It declares its own state z
+(`init_state`) and maps (t, q, q̇, z, reference, nominal plant) to the torque
+u, the state derivative ż and its sliding variable s. The closed loop composes
+plant state + controller state without knowing which controller it holds.
+"""
+
+import abc
+from typing import NamedTuple
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from ._checks import above_one, check, in_unit_interval, positive, array_field
+from ._numerics import abs_pow, safe_log_abs, safe_norm, sign
+from ._sliding import FixedTimeSurface
+
+
+#: Known bounds (Ξ1, Ξ2, Ξ3) of Assumption 1 (eq. 9). The paper gives none;
+#: this default is our choice (SPEC §3).
+DEFAULT_XI = (1.0, 0.5, 0.1)
+
+
+class ControlOutput(NamedTuple):
+    u: jnp.ndarray  # (n,) joint torques, N·m
+    dz: object  # controller-state derivative, same pytree as z
+    s: jnp.ndarray  # (n,) sliding variable
+
+
+class AbstractController(eqx.Module):
+    """Interface of every controller."""
+
+    @abc.abstractmethod
+    def init_state(self, n: int):
+        """Initial controller state z(0) for n joints (a pytree of arrays)."""
+
+    @abc.abstractmethod
+    def __call__(self, t, q, dq, z, ref, nominal) -> ControlOutput:
+        """Control law. ``ref`` = (q_d, q̇_d, q̈_d); ``nominal`` is the plant model known to the controller."""
+
+    def xi_hat(self, z):
+        """Current bound estimates (Ξ̂1, Ξ̂2, Ξ̂3), or the fixed Ξ, or zeros."""
+        return jnp.zeros(3)
+
+    def xi_bound(self):
+        """The (Ξ1, Ξ2, Ξ3) against which Assumption 1 (eq. 9) is checked."""
+        return jnp.asarray(DEFAULT_XI)
+
+
+def computed_torque(nominal, q, dq, ddq_ref):
+    """u = C0 q̇ + G0 + M0 q̈_ref: the torque for which the nominal model gives q̈ = q̈_ref.
+
+    Equivalent to −M0(Ω + v) of eqs. 18 and 31 with q̈_ref = q̈_d − v and
+    Ω = −M0⁻¹(C0 q̇ + G0) − q̈_d (eq. 7), without forming M0⁻¹.
+    """
+    return nominal.Cqdot(q, dq) + nominal.G(q) + nominal.M(q) @ ddq_ref
+
+
+def _bound(xi, q, dq):
+    """Ξ1 + Ξ2 ‖q‖ + Ξ3 ‖q̇‖² (eq. 9)."""
+    return xi[0] + xi[1] * safe_norm(q) + xi[2] * jnp.sum(dq * dq)
+
+
+class AbstractFixedTimeSMC(AbstractController):
+    """Surface (eq. 8) and fixed-time reaching-law gains shared by FxNTSM and AFxNTSM.
+
+    ``phi`` > 0 replaces sign(s) by s / (|s| + φ) (boundary layer, SPEC §3);
+    φ = 0, the default, is the exact law.
+    """
+
+    theta1: jnp.ndarray = array_field()
+    theta2: jnp.ndarray = array_field()
+    eta1: jnp.ndarray = array_field()
+    eta2: jnp.ndarray = array_field()
+    gamma1: jnp.ndarray = array_field()
+    gamma2: jnp.ndarray = array_field()
+    gamma10: jnp.ndarray = array_field()
+    gamma20: jnp.ndarray = array_field()
+
+    def __check_init__(self):
+        self.surface  # validates θ1, θ2, η1, η2
+        positive("gamma1", self.gamma1)
+        positive("gamma2", self.gamma2)
+        in_unit_interval("gamma10", self.gamma10)
+        above_one("gamma20", self.gamma20)
+
+    @property
+    def surface(self) -> FixedTimeSurface:
+        return FixedTimeSurface(self.theta1, self.theta2, self.eta1, self.eta2)
+
+    def law(self, K, phi, q, dq, ref, nominal):
+        """u = −M0 (Ω + θ1 Π ė + θ2 η2 |e|^{η2−1} ė + K sign(s)
+        + γ1 sig^{γ10}(s) + γ2 sig^{γ20}(s)) (eqs. 17–19 and 31); returns (u, s)."""
+        qd, dqd, ddqd = ref
+        s, ds_minus_dde = self.surface(q - qd, dq - dqd)
+        la = safe_log_abs(s)  # one log|s| for both powers
+        powers = self.gamma1 * abs_pow(s, self.gamma10, la) + self.gamma2 * abs_pow(s, self.gamma20, la)
+        v = ds_minus_dde + K * sign(s, phi) + powers * jnp.sign(s)
+        return computed_torque(nominal, q, dq, ddqd - v), s
+
+
+class FxNTSM(AbstractFixedTimeSMC):
+    """Fixed-time NTSM with known bounds Ξ1, Ξ2, Ξ3 ≥ 0 (eqs. 17–19)."""
+
+    Xi1: jnp.ndarray = array_field()
+    Xi2: jnp.ndarray = array_field()
+    Xi3: jnp.ndarray = array_field()
+    phi: jnp.ndarray = array_field(default=0.0)
+
+    def __check_init__(self):
+        for name in ("Xi1", "Xi2", "Xi3"):
+            check(name, getattr(self, name), lambda v: v >= 0, f"{name} >= 0")
+        check("phi", self.phi, lambda v: v >= 0, "phi >= 0")
+
+    def init_state(self, n):
+        return jnp.zeros(0)
+
+    def __call__(self, t, q, dq, z, ref, nominal):
+        u, s = self.law(_bound(self.xi_bound(), q, dq), self.phi, q, dq, ref, nominal)
+        return ControlOutput(u, z, s)
+
+    def xi_hat(self, z):
+        return self.xi_bound()
+
+    def xi_bound(self):
+        return jnp.stack([self.Xi1, self.Xi2, self.Xi3])
+
+
+class AFxNTSM(AbstractFixedTimeSMC):
+    """Adaptive FxNTSM (eqs. 30–32): Ξ̂ replaces Ξ, with z = Ξ̂, Ξ̂(0) = 0 and
+
+    dΞ̂1/dt = ‖s‖/λ1, dΞ̂2/dt = ‖q‖‖s‖/λ2, dΞ̂3/dt = ‖q̇‖²‖s‖/λ3 (eq. 32).
+    """
+
+    lambda1: jnp.ndarray = array_field()
+    lambda2: jnp.ndarray = array_field()
+    lambda3: jnp.ndarray = array_field()
+    phi: jnp.ndarray = array_field(default=0.0)
+
+    def __check_init__(self):
+        for name in ("lambda1", "lambda2", "lambda3"):
+            positive(name, getattr(self, name))
+        check("phi", self.phi, lambda v: v >= 0, "phi >= 0")
+
+    def init_state(self, n):
+        return jnp.zeros(3)
+
+    def __call__(self, t, q, dq, z, ref, nominal):
+        u, s = self.law(_bound(z, q, dq), self.phi, q, dq, ref, nominal)
+        ns = safe_norm(s)
+        lam = jnp.stack([self.lambda1, self.lambda2, self.lambda3])
+        dz = jnp.stack([ns, safe_norm(q) * ns, jnp.sum(dq * dq) * ns]) / lam
+        return ControlOutput(u, dz, s)
+
+    def xi_hat(self, z):
+        return z

@@ -1,0 +1,71 @@
+"""Gradient-safe numerics: powers, sig, sign, norms (SPEC §3).
+
+Every function here is finite in value *and* gradient at 0, by the double
+`jnp.where` trick: the unsafe branch is evaluated on a substituted, harmless
+argument, so its (discarded) derivative cannot be NaN.
+"""
+
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+
+
+def safe_log_abs(x):
+    """log|x| with the zero entries replaced by 0 (their powers are masked)."""
+    nonzero = x != 0
+    return jnp.log(jnp.abs(jnp.where(nonzero, x, 1))), nonzero
+
+
+def abs_pow(x, p, log_abs=None):
+    """|x|^p element-wise, defined as 0 at x = 0 for every p.
+
+    For p < 0 this is the convention of Π(e) (eq. 18): the singular value at
+    e = 0 is replaced by 0. Pass ``log_abs = safe_log_abs(x)`` to share one log
+    between several powers of the same x.
+    """
+    la, nonzero = safe_log_abs(x) if log_abs is None else log_abs
+    return jnp.where(nonzero, jnp.exp(p * la), 0)
+
+
+def sign(x, phi=0.0):
+    """sign(x); with a boundary-layer width φ > 0 the smoothed x / (|x| + φ).
+
+    φ = 0 gives the exact sign (0 at x = 0, zero gradient elsewhere); φ may be
+    a traced array, so it can be annealed during tuning.
+    """
+    nonzero = x != 0
+    xs = jnp.where(nonzero, x, 1)
+    return jnp.where(nonzero, xs / (jnp.abs(xs) + phi), 0)
+
+
+def sig(x, p, log_abs=None):
+    """sig^p(x) = |x|^p sign(x) (eq. 8), 0 at x = 0."""
+    return abs_pow(x, p, log_abs) * jnp.sign(x)
+
+
+def safe_norm(x, axis=-1):
+    """Euclidean norm ‖x‖ with gradient 0 (not NaN) at x = 0."""
+    sq = jnp.sum(x * x, axis=axis)
+    nonzero = sq > 0
+    return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, sq, 1)), 0)
+
+
+def safe_sqrt(x):
+    """√x for x ≥ 0 with gradient 0 at x = 0."""
+    pos = x > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1)), 0)
+
+
+def solve_small(A, b):
+    """A⁻¹ b for a small symmetric positive-definite A (n×n).
+
+    n = 2 uses the closed-form inverse (much faster than a LAPACK call per
+    batch member on CPU); larger n use a Cholesky solve.
+    """
+    if A.shape[-1] == 2:
+        a, c, d = A[..., 0, 0], A[..., 0, 1], A[..., 1, 1]
+        det = a * d - c * c
+        x0 = (d * b[..., 0] - c * b[..., 1]) / det
+        x1 = (a * b[..., 1] - c * b[..., 0]) / det
+        return jnp.stack([x0, x1], axis=-1)
+    L = jnp.linalg.cholesky(A)
+    return jsl.cho_solve((L, True), b)

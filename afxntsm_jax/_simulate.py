@@ -1,0 +1,216 @@
+"""Simulation: one jitted rollout, used for a single dense run and, vmapped, for batches (SPEC §4).
+
+The default is the paper setting: classical RK4 (`RK4`, a diffrax solver) at a constant
+step dt, metrics on the step grid. Each step is a diffrax solver step inside a
+`lax.scan`, so metrics accumulate in the scan carry and batch runs store no
+dense trajectory. ``adaptive=True`` integrates with `diffrax.diffeqsolve`
+(Tsit5, PID step control, the fault time as a jump time) and evaluates the
+same metrics on the saved grid.
+"""
+
+import dataclasses
+import math
+from typing import NamedTuple
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _metrics
+from ._checks import check
+from ._closed_loop import ClosedLoop, Outputs
+from ._rk4 import RK4
+
+#: Per-trajectory status codes.
+STATUS = ("ok", "diverged", "non-finite", "solver failure")
+OK, DIVERGED, NONFINITE, SOLVER_FAILURE = range(4)
+
+_SOLVERS = {
+    "euler": diffrax.Euler, "heun": diffrax.Heun, "midpoint": diffrax.Midpoint,
+    "ralston": diffrax.Ralston, "rk4": RK4, "bosh3": diffrax.Bosh3,
+    "tsit5": diffrax.Tsit5, "dopri5": diffrax.Dopri5, "dopri8": diffrax.Dopri8,
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class SimOptions:
+    """Static options of a rollout (changing one recompiles).
+
+    - ``t1``: horizon T, s; ``dt``: step (and output spacing), s;
+    - ``solver``: a name in `SOLVERS` ("rk4" default);
+    - ``adaptive``: diffeqsolve with PID step control (``rtol``, ``atol``,
+      at most ``max_steps``), outputs still every ``dt``;
+    - ``epsilon``: settling band on max_i |e_i|, rad; ``epsilon_s``: reaching
+      band on ‖s‖;
+    - ``divergence_bound``: a run with |q| or |q̇| above it is stopped as
+      "diverged".
+    """
+
+    t1: float = 10.0
+    dt: float = 1e-3
+    solver: str = "rk4"
+    adaptive: bool = False
+    rtol: float = 1e-8
+    atol: float = 1e-8
+    max_steps: int = 1_000_000
+    epsilon: float = 1e-3
+    epsilon_s: float = 1e-2
+    divergence_bound: float = 1e6
+
+    def __post_init__(self):
+        check("t_final", self.t1, lambda v: v > 0, "t_final > 0")
+        check("dt", self.dt, lambda v: v > 0, "dt > 0")
+        check("dt", self.dt, lambda v: v <= self.t1, f"dt <= t_final = {self.t1}")
+        check("epsilon", self.epsilon, lambda v: v > 0, "epsilon > 0")
+        check("epsilon_s", self.epsilon_s, lambda v: v > 0, "epsilon_s > 0")
+        if self.solver not in _SOLVERS:
+            raise ValueError(f"unknown solver {self.solver!r}; choose from {', '.join(_SOLVERS)}")
+
+    @property
+    def n_steps(self) -> int:
+        n = round(self.t1 / self.dt)
+        if not math.isclose(n * self.dt, self.t1, rel_tol=1e-9):
+            raise ValueError(f"t_final = {self.t1} must be a whole number of steps dt = {self.dt}")
+        return n
+
+
+class Trajectory(NamedTuple):
+    """Dense outputs on the grid t_k = k dt, k = 0..N (leading axis N + 1)."""
+
+    t: jnp.ndarray
+    q: jnp.ndarray
+    dq: jnp.ndarray
+    outputs: Outputs  # q_d, e, s, u, xi_hat, a1_margin
+
+
+def _tree_where(pred, a, b):
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(pred, x, y), a, b)
+
+
+def _health(y, bound):
+    q, dq, _ = y
+    leaves = jax.tree_util.tree_leaves(y)
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+    big = jnp.maximum(jnp.max(jnp.abs(q)), jnp.max(jnp.abs(dq))) > bound
+    return jnp.where(~finite, NONFINITE, jnp.where(big, DIVERGED, OK))
+
+
+def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, dense: bool = False):
+    """Simulates one trajectory: returns (Metrics, status, Trajectory or None).
+
+    Pure and differentiable in every array of ``system``, ``q0`` and ``dq0``;
+    vmap it for batches. A member whose state leaves the finite range or
+    ``opts.divergence_bound`` is frozen at its last good state and flagged, so
+    it never produces NaN.
+    """
+    dtype = jnp.result_type(q0)
+    N, dt = opts.n_steps, opts.dt
+    y0 = system.initial_state(q0, dq0)
+    y0 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), y0)
+    t_f = system.fault.t_f
+    m0 = _metrics.init(system.n, dtype)
+    grid_t = lambda k: jnp.asarray(k * dt, dtype)  # noqa: E731
+
+    def observe(m, k, y):
+        t = grid_t(k)
+        _, out = system.evaluate(t, y)
+        w = jnp.where((k == 0) | (k == N), dt / 2, dt).astype(dtype)
+        return _metrics.update(m, t, out, w, t_f, opts.epsilon, opts.epsilon_s), out
+
+    solver = _SOLVERS[opts.solver]()
+    term = diffrax.ODETerm(system.vector_field)
+
+    if not opts.adaptive:
+
+        @jax.checkpoint
+        def body(carry, k):
+            y, status, m = carry
+            m, out = observe(m, k, y)
+            t = grid_t(k)
+            state = solver.init(term, t, t + dt, y, None)
+            y1, _, _, _, _ = solver.step(term, t, grid_t(k + 1), y, None, state, False)
+            status = jnp.where(status == OK, _health(y1, opts.divergence_bound), status)
+            y1 = _tree_where(status == OK, y1, y)
+            return (y1, status, m), ((y, out) if dense else None)
+
+        carry0 = (y0, jnp.asarray(OK), m0)
+        (yN, status, m), stacked = jax.lax.scan(body, carry0, jnp.arange(N))
+    else:
+        ts = grid_t(jnp.arange(N + 1))
+        controller = diffrax.ClipStepSizeController(
+            diffrax.PIDController(rtol=opts.rtol, atol=opts.atol), jump_ts=jnp.reshape(t_f, (1,))
+        )
+        sol = diffrax.diffeqsolve(
+            term, solver, ts[0], ts[-1], dt, y0, saveat=diffrax.SaveAt(ts=ts),
+            stepsize_controller=controller, max_steps=opts.max_steps, throw=False,
+        )
+        ys = jax.tree_util.tree_map(lambda x: jnp.nan_to_num(x), sol.ys)
+
+        def body(m, k_y):
+            k, y = k_y
+            m, out = observe(m, k, y)
+            return m, ((y, out) if dense else None)
+
+        y_init = jax.tree_util.tree_map(lambda x: x[:-1], ys)
+        yN = jax.tree_util.tree_map(lambda x: x[-1], ys)
+        m, stacked = jax.lax.scan(body, m0, (jnp.arange(N), y_init))
+        status = jnp.where(sol.result == diffrax.RESULTS.successful, _health(yN, opts.divergence_bound), SOLVER_FAILURE)
+
+    m, out_N = observe(m, N, yN)
+    metrics = _metrics.finalize(m, opts.t1, dt)
+    if not dense:
+        return metrics, status, None
+    ys, outs = stacked
+    append = lambda a, b: jnp.concatenate([a, b[None]], 0)  # noqa: E731
+    ys = jax.tree_util.tree_map(append, ys, yN)
+    outs = jax.tree_util.tree_map(append, outs, out_N)
+    traj = Trajectory(grid_t(jnp.arange(N + 1)), ys[0], ys[1], outs)
+    return metrics, status, traj
+
+
+def cast(tree, dtype):
+    """Casts every floating-point array of a pytree (system, state) to ``dtype``."""
+
+    def f(x):
+        if eqx.is_array(x) and jnp.issubdtype(x.dtype, jnp.floating):
+            return x.astype(dtype)
+        return x
+
+    return jax.tree_util.tree_map(f, tree)
+
+
+class Solution(NamedTuple):
+    """A single simulated run, as NumPy: metrics, status string, dense trajectory."""
+
+    metrics: _metrics.Metrics
+    status: str
+    trajectory: Trajectory
+
+
+def _check_state(name, x, n):
+    x = jnp.asarray(x)
+    if x.shape[-1:] != (n,):
+        raise ValueError(f"{name} must have {n} entries (one per joint), got shape {tuple(x.shape)}")
+    check(name, x, lambda v: np.isfinite(v), "finite values")
+    return x
+
+
+@eqx.filter_jit
+def _rollout_dense(system, q0, dq0, opts):
+    return rollout(system, q0, dq0, opts, dense=True)
+
+
+def simulate(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, dtype=None) -> Solution:
+    """One trajectory with dense outputs on the grid (jit-compiled once per shape/options).
+
+    ``dtype`` (e.g. ``jnp.float32``) casts the system and initial state; by
+    default the dtype of ``q0`` (float64 when x64 is enabled) is used.
+    """
+    q0, dq0 = _check_state("q0", q0, system.n), _check_state("dq0", dq0, system.n)
+    if dtype is not None:
+        system, q0, dq0 = cast((system, q0, dq0), dtype)
+    metrics, status, traj = _rollout_dense(system, q0, dq0, opts)
+    metrics, traj = jax.tree_util.tree_map(np.asarray, (metrics, traj))
+    return Solution(metrics, STATUS[int(status)], traj)
