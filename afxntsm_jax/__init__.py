@@ -8,7 +8,10 @@ float64 is not switched on by importing this package: enable it with
 from . import _numerics as numerics
 from ._batch import BatchResult, broadcast_system, simulate_batch
 from ._closed_loop import ClosedLoop, Outputs
-from ._controllers import DEFAULT_XI, AbstractController, AbstractFixedTimeSMC, AFxNTSM, ControlOutput, FxNTSM, computed_torque
+from ._controllers import (
+    CTC, DEFAULT_XI, NTSM, AbstractController, AbstractFixedTimeSMC, AFxNTSM, ControlOutput, FxNTSM,
+    computed_torque,
+)
 from ._faults import ActuatorFault, gain_fault, no_fault
 from ._metrics import Metrics
 from ._plant import TwoLinkArm, paper_plant

@@ -155,3 +155,72 @@ class AFxNTSM(AbstractFixedTimeSMC):
 
     def xi_hat(self, z):
         return z
+
+
+class NTSM(AbstractController):
+    """Finite-time non-singular terminal SMC, the single-power contrast baseline.
+
+    s = ė + θ1 sig^{η1}(e), 0 < η1 < 1 (eq. 8 with θ2 = 0), and the
+    finite-time reaching law K sign(s) + γ1 sig^{γ10}(s) with K = Ξ1 + Ξ2‖q‖
+    + Ξ3‖q̇‖²: u = −M0 (Ω + θ1 Π(e) ė + K sign(s) + γ1 sig^{γ10}(s)). Its
+    settling time grows without bound with |e(0)| (no fixed-time property).
+    """
+
+    theta1: jnp.ndarray = array_field()
+    eta1: jnp.ndarray = array_field()
+    gamma1: jnp.ndarray = array_field()
+    gamma10: jnp.ndarray = array_field()
+    Xi1: jnp.ndarray = array_field()
+    Xi2: jnp.ndarray = array_field()
+    Xi3: jnp.ndarray = array_field()
+    phi: jnp.ndarray = array_field(default=0.0)
+
+    def __check_init__(self):
+        positive("theta1", self.theta1)
+        in_unit_interval("eta1", self.eta1)
+        positive("gamma1", self.gamma1)
+        in_unit_interval("gamma10", self.gamma10)
+        for name in ("Xi1", "Xi2", "Xi3", "phi"):
+            check(name, getattr(self, name), lambda v: v >= 0, f"{name} >= 0")
+
+    def init_state(self, n):
+        return jnp.zeros(0)
+
+    def __call__(self, t, q, dq, z, ref, nominal):
+        qd, dqd, ddqd = ref
+        e, de = q - qd, dq - dqd
+        la = safe_log_abs(e)
+        p1 = abs_pow(e, self.eta1 - 1, la)
+        s = de + self.theta1 * p1 * e
+        K = _bound(self.xi_bound(), q, dq)
+        v = self.theta1 * self.eta1 * p1 * de + K * sign(s, self.phi) + self.gamma1 * abs_pow(s, self.gamma10) * jnp.sign(s)
+        return ControlOutput(computed_torque(nominal, q, dq, ddqd - v), z, s)
+
+    def xi_hat(self, z):
+        return self.xi_bound()
+
+    def xi_bound(self):
+        return jnp.stack([self.Xi1, self.Xi2, self.Xi3])
+
+
+class CTC(AbstractController):
+    """Computed-torque PD baseline on the nominal model: u = C0 q̇ + G0 + M0 (q̈_d − Kd ė − Kp e).
+
+    Its "sliding variable" is reported as s = ė + (Kp/Kd) e.
+    """
+
+    Kp: jnp.ndarray = array_field()
+    Kd: jnp.ndarray = array_field()
+
+    def __check_init__(self):
+        positive("Kp", self.Kp)
+        positive("Kd", self.Kd)
+
+    def init_state(self, n):
+        return jnp.zeros(0)
+
+    def __call__(self, t, q, dq, z, ref, nominal):
+        qd, dqd, ddqd = ref
+        e, de = q - qd, dq - dqd
+        u = computed_torque(nominal, q, dq, ddqd - self.Kd * de - self.Kp * e)
+        return ControlOutput(u, z, de + (self.Kp / self.Kd) * e)

@@ -5,7 +5,7 @@ import dataclasses
 import jax.numpy as jnp
 
 from ._closed_loop import ClosedLoop
-from ._controllers import DEFAULT_XI, AFxNTSM, FxNTSM
+from ._controllers import CTC, DEFAULT_XI, NTSM, AFxNTSM, FxNTSM
 from ._faults import gain_fault, no_fault
 from ._plant import paper_plant
 from ._reference import Disturbance
@@ -22,6 +22,12 @@ PAPER_DQ0 = (0.0, 0.0)
 CONTROLLERS = {
     "fxntsm": lambda: FxNTSM(**PAPER_GAINS, Xi1=DEFAULT_XI[0], Xi2=DEFAULT_XI[1], Xi3=DEFAULT_XI[2]),
     "afxntsm": lambda: AFxNTSM(**PAPER_GAINS, **PAPER_LAMBDA),
+    # Contrast baselines: the single-power (finite-time) halves of the paper's gains,
+    # and a critically damped computed-torque PD with the same linear rate θ1.
+    "ntsm": lambda: NTSM(theta1=PAPER_GAINS["theta1"], eta1=PAPER_GAINS["eta1"],
+                         gamma1=PAPER_GAINS["gamma1"], gamma10=PAPER_GAINS["gamma10"],
+                         Xi1=DEFAULT_XI[0], Xi2=DEFAULT_XI[1], Xi3=DEFAULT_XI[2]),
+    "ctc": lambda: CTC(Kp=36.0, Kd=12.0),
 }
 
 

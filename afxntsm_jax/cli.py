@@ -1,0 +1,50 @@
+"""The `afxntsm` console script: one subcommand per module in `afxntsm_jax.commands`.
+
+Bad input gives a one-line error naming the value and exit code 2, never a
+traceback; `--json` prints exactly one JSON object on stdout; progress goes to
+stderr.
+"""
+
+import argparse
+import importlib
+import sys
+
+#: Subcommand name → module in afxntsm_jax.commands exposing add_parser(sub) and run(args).
+COMMANDS = {
+    "simulate": "simulate",
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        self.print_usage(sys.stderr)
+        self.exit(2, f"afxntsm: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="afxntsm", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for name, module in COMMANDS.items():
+        importlib.import_module(f"afxntsm_jax.commands.{module}").add_parser(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.run(args) or 0)
+    except (ValueError, FileNotFoundError, FileExistsError) as err:
+        print(f"afxntsm {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:
+        return 1
+    except KeyboardInterrupt:
+        print(f"afxntsm {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

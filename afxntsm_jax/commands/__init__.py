@@ -1,0 +1,1 @@
+"""CLI subcommands: thin wrappers that parse options, call the library, write outputs."""
