@@ -6,20 +6,33 @@ float64 is not switched on by importing this package: enable it with
 """
 
 from . import _numerics as numerics
+from ._afontsm import AFONTSM, AFONTSMState
 from ._batch import BatchResult, broadcast_system, simulate_batch
+from ._bounds import (
+    T1, T2, T10, T20, T1_tight, T2_tight, T10_tight, finite_time_settling, fixed_time_bounds,
+    lemma1_bound, scalar_settling_time, tight_bound,
+)
 from ._closed_loop import ClosedLoop, Outputs
 from ._controllers import (
     CTC, DEFAULT_XI, NTSM, AbstractController, AbstractFixedTimeSMC, AFxNTSM, ControlOutput, FxNTSM,
     computed_torque,
 )
 from ._faults import ActuatorFault, gain_fault, no_fault
+from ._fractional import FractionalOperator
 from ._metrics import Metrics
+from ._montecarlo import MonteCarloResult, plot_distributions, run_montecarlo, summarize
 from ._plant import TwoLinkArm, paper_plant
 from ._presets import (
     CONTROLLERS, PAPER_DQ0, PAPER_GAINS, PAPER_LAMBDA, PAPER_Q0,
     gain_names, gains, make_controller, paper_system, set_gains,
 )
 from ._reference import Disturbance, PaperReference
+from ._scenarios import (
+    PARAMETERS as SCENARIO_PARAMETERS, Distribution, ScenarioConfig, load_config as load_scenario_config,
+    sample_inputs,
+    sample_scenarios, scenario_systems,
+)
+from ._rk4 import RK4
 from ._simulate import STATUS, SimOptions, Solution, Trajectory, cast, rollout, simulate
 from ._sliding import FixedTimeSurface
 

@@ -10,7 +10,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ._metrics import Metrics
-from ._simulate import OK, SimOptions, _check_state, cast, rollout
+from ._simulate import OK, SimOptions, _check_state, cast, mask_failed, rollout
 
 
 class BatchResult(NamedTuple):
@@ -114,11 +114,4 @@ def simulate_batch(
         keep = cs - pad
         chunks.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:keep], (metrics, status)))
     metrics, status = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, 0), *chunks)
-    bad = status != OK
-
-    def mask(x):
-        x = np.array(x, dtype=np.result_type(x, np.float32))
-        x[bad] = np.nan
-        return x
-
-    return BatchResult(jax.tree_util.tree_map(mask, metrics), status)
+    return BatchResult(mask_failed(metrics, status), status)

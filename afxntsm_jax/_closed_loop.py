@@ -54,9 +54,9 @@ class ClosedLoop(eqx.Module):
         # Ξ̃ = q̈ − q̈_d − M0⁻¹u − Ω = q̈ − M0⁻¹(u − C0 q̇ − G0) (eq. 7).
         nom = self.nominal
         xi_tilde = ddq - solve_small(nom.M(q), u - nom.Cqdot(q, dq) - nom.G(q))
-        xi = self.controller.xi_bound()
+        xi = self.controller.xi_bound().astype(q.dtype)
         margin = xi[0] + xi[1] * safe_norm(q) + xi[2] * jnp.sum(dq * dq) - safe_norm(xi_tilde)
-        out = Outputs(ref[0], q - ref[0], s, u, self.controller.xi_hat(z), margin)
+        out = Outputs(ref[0], q - ref[0], s, u, self.controller.xi_hat(z).astype(q.dtype), margin)
         return (dq, ddq, dz), out
 
     def vector_field(self, t, y, args=None):

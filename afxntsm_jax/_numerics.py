@@ -10,9 +10,16 @@ import jax.scipy.linalg as jsl
 
 
 def safe_log_abs(x):
-    """log|x| with the zero entries replaced by 0 (their powers are masked)."""
+    """(log max(|x|, x_min), x ≠ 0): the log shared by every power of x.
+
+    Zero entries get log 1 = 0 (their powers are masked to 0). |x| is floored at
+    x_min = tiny^{1/4} of the dtype (≈1e-77 in float64, ≈1e-9.5 in float32) so
+    that negative powers such as Π(e) ∝ |e|^{η1−1} and their gradients cannot
+    overflow; the absolute change of |x|^p for p > 0 is below x_min^p.
+    """
     nonzero = x != 0
-    return jnp.log(jnp.abs(jnp.where(nonzero, x, 1))), nonzero
+    x_min = jnp.finfo(jnp.result_type(x)).tiny ** 0.25
+    return jnp.log(jnp.maximum(jnp.abs(jnp.where(nonzero, x, 1)), x_min)), nonzero
 
 
 def abs_pow(x, p, log_abs=None):
@@ -32,9 +39,9 @@ def sign(x, phi=0.0):
     φ = 0 gives the exact sign (0 at x = 0, zero gradient elsewhere); φ may be
     a traced array, so it can be annealed during tuning.
     """
-    nonzero = x != 0
-    xs = jnp.where(nonzero, x, 1)
-    return jnp.where(nonzero, xs / (jnp.abs(xs) + phi), 0)
+    smooth = phi > 0
+    phi_s = jnp.where(smooth, phi, 1)
+    return jnp.where(smooth, x / (jnp.abs(x) + phi_s), jnp.sign(x))
 
 
 def sig(x, p, log_abs=None):

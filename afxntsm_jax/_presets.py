@@ -6,6 +6,7 @@ import jax.numpy as jnp
 
 from ._closed_loop import ClosedLoop
 from ._controllers import CTC, DEFAULT_XI, NTSM, AFxNTSM, FxNTSM
+from ._afontsm import AFONTSM
 from ._faults import gain_fault, no_fault
 from ._plant import paper_plant
 from ._reference import Disturbance
@@ -28,6 +29,9 @@ CONTROLLERS = {
                          gamma1=PAPER_GAINS["gamma1"], gamma10=PAPER_GAINS["gamma10"],
                          Xi1=DEFAULT_XI[0], Xi2=DEFAULT_XI[1], Xi3=DEFAULT_XI[2]),
     "ctc": lambda: CTC(Kp=36.0, Kd=12.0),
+    # The paper's fractional-order comparison (SPEC §3), gains "fairly selected" against
+    # AFxNTSM: k1 = θ1, β = η1, k_s = γ1, the same λ; α = 0.9.
+    "afontsm": lambda: AFONTSM(k1=6.0, beta=0.8, alpha=0.9, k_s=50.0, **PAPER_LAMBDA),
 }
 
 

@@ -146,7 +146,7 @@ def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, den
             term, solver, ts[0], ts[-1], dt, y0, saveat=diffrax.SaveAt(ts=ts),
             stepsize_controller=controller, max_steps=opts.max_steps, throw=False,
         )
-        ys = jax.tree_util.tree_map(lambda x: jnp.nan_to_num(x), sol.ys)
+        ys = jax.tree_util.tree_map(lambda x: jnp.where(jnp.isfinite(x), x, 0), sol.ys)  # past a failure
 
         def body(m, k_y):
             k, y = k_y
@@ -181,8 +181,21 @@ def cast(tree, dtype):
     return jax.tree_util.tree_map(f, tree)
 
 
+def mask_failed(metrics, status):
+    """NumPy metrics with NaN wherever ``status`` is not "ok" (a failed run has no metrics)."""
+    bad = np.asarray(status) != OK
+
+    def f(x):
+        x = np.asarray(x)
+        x = x.astype(np.result_type(x.dtype, np.float32))
+        x[bad] = np.nan
+        return x
+
+    return jax.tree_util.tree_map(f, metrics)
+
+
 class Solution(NamedTuple):
-    """A single simulated run, as NumPy: metrics, status string, dense trajectory."""
+    """A single simulated run, as NumPy: metrics (NaN if the run failed), status string, dense trajectory."""
 
     metrics: _metrics.Metrics
     status: str
@@ -212,5 +225,5 @@ def simulate(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, dt
     if dtype is not None:
         system, q0, dq0 = cast((system, q0, dq0), dtype)
     metrics, status, traj = _rollout_dense(system, q0, dq0, opts)
-    metrics, traj = jax.tree_util.tree_map(np.asarray, (metrics, traj))
-    return Solution(metrics, STATUS[int(status)], traj)
+    traj = jax.tree_util.tree_map(np.asarray, traj)
+    return Solution(mask_failed(metrics, status), STATUS[int(status)], traj)

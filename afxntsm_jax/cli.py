@@ -12,6 +12,9 @@ import sys
 #: Subcommand name → module in afxntsm_jax.commands exposing add_parser(sub) and run(args).
 COMMANDS = {
     "simulate": "simulate",
+    "montecarlo": "montecarlo",
+    "bounds": "bounds",
+    "settling": "settling",
 }
 
 

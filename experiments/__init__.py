@@ -1,0 +1,1 @@
+"""Experiments: thin scripts that call the library and draw figures."""

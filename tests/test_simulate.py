@@ -1,0 +1,197 @@
+"""Closed-loop simulation (SPEC §4, §5, §7): paper numbers, gradients, batching, dtypes, failures."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import assert_allclose
+
+import afxntsm_jax as afx
+
+Q0, DQ0 = jnp.array(afx.PAPER_Q0), jnp.array(afx.PAPER_DQ0)
+TUNABLE = ["theta1", "theta2", "eta1", "eta2", "gamma1", "gamma2", "gamma10", "gamma20",
+           "lambda1", "lambda2", "lambda3"]
+
+
+@pytest.fixture(scope="module")
+def case2():
+    return afx.simulate(afx.paper_system(2), Q0, DQ0)
+
+
+def test_paper_case2_rms_within_2_percent(case2):
+    assert case2.status == "ok"
+    assert_allclose(case2.metrics.rms, [0.0294, 0.0208], rtol=0.02, atol=0)
+
+
+def test_paper_case1_rms_same_band():
+    sol = afx.simulate(afx.paper_system(1), Q0, DQ0)
+    assert sol.status == "ok"
+    assert_allclose(sol.metrics.rms, [0.0294, 0.0208], rtol=0.02, atol=0)
+
+
+def test_dense_outputs_consistent_with_metrics(case2):
+    tr, m = case2.trajectory, case2.metrics
+    assert tr.t.shape == (10001,) and tr.q.shape == (10001, 2)
+    assert_allclose(tr.t[-1], 10.0, rtol=1e-15, atol=0)
+    assert_allclose(np.sqrt(np.mean(tr.outputs.e**2, axis=0)), m.rms, rtol=1e-12, atol=0)
+    assert_allclose(np.max(np.abs(tr.outputs.u), axis=0), m.max_abs_u, rtol=1e-12, atol=0)
+    assert_allclose(tr.outputs.e, tr.q - tr.outputs.q_d, rtol=0, atol=1e-15)
+    post = tr.t >= 2.0
+    assert_allclose(np.sqrt(np.mean(tr.outputs.e[post] ** 2, axis=0)), m.post_fault_rms, rtol=1e-12, atol=0)
+    # Ξ̂ starts at 0 and never decreases (eq. 32)
+    assert np.all(tr.outputs.xi_hat[0] == 0) and np.all(np.diff(tr.outputs.xi_hat, axis=0) >= 0)
+    # settling: inside the band from settling_time on, outside just before
+    k = int(round(m.settling_time / 1e-3))
+    assert np.max(np.abs(tr.outputs.e[k:])) <= 1e-3 < np.max(np.abs(tr.outputs.e[k - 1]))
+
+
+def test_recompile_guard():
+    """A second call with new array values (same shapes/options) must not trace again."""
+    traces = []
+    f = eqx.filter_jit(lambda s, q: (traces.append(1), afx.rollout(s, q, DQ0, afx.SimOptions(t1=0.01))[0])[1])
+    f(afx.paper_system(2), Q0)
+    f(afx.paper_system(2, afx.make_controller("afxntsm", theta1=5.0)), Q0 + 0.1)
+    assert len(traces) == 1
+
+
+# -- gradients ---------------------------------------------------------------------------------
+
+GRAD_OPTS = afx.SimOptions(t1=1.0)
+
+
+def _batch_loss(ctrl, q0s, dq0s):
+    """Batch-mean RMS (both joints) over initial states (B, 2)."""
+    sys = afx.paper_system(2, ctrl)
+    m, _, _ = jax.vmap(lambda q, dq: afx.rollout(sys, q, dq, GRAD_OPTS))(q0s, dq0s)
+    return jnp.mean(m.rms)
+
+
+@pytest.fixture(scope="module")
+def grad_fns():
+    return jax.jit(_batch_loss), jax.jit(jax.value_and_grad(_batch_loss, argnums=(0, 1)))
+
+
+Q0S = Q0 + jnp.array([[0.0, 0.0], [0.1, -0.2]])
+DQ0S = jnp.zeros((2, 2))
+
+
+@pytest.mark.parametrize("phi", [0.05, 0.0])
+def test_gradient_matches_finite_differences(grad_fns, phi):
+    """Smoothed law (φ = 0.05): rtol 1e-4 on every gain whose gradient is resolvable
+    (|g| > 1e-8); the exact law (φ = 0) agrees to the same tolerance here too."""
+    loss, grad = grad_fns
+    ctrl = afx.make_controller("afxntsm", phi=phi)
+    _, (g, _) = grad(ctrl, Q0S, DQ0S)
+    for name in TUNABLE:
+        v = float(getattr(ctrl, name))
+        h = 1e-5 * max(abs(v), 1.0)
+        up, down = (loss(afx.set_gains(ctrl, **{name: v + d}), Q0S, DQ0S) for d in (h, -h))
+        fd = (up - down) / (2 * h)
+        ad = float(getattr(g, name))
+        assert np.isfinite(ad), name
+        # central FD error ≈ h² f''' + eps·f/h: ~1e-14 absolute for these scales
+        assert_allclose(ad, fd, rtol=1e-4 if abs(fd) > 1e-8 else 0, atol=1e-12, err_msg=name)
+
+
+def test_no_nan_starting_on_reference(grad_fns):
+    """e(0) = 0 and ė(0) = 0: s = 0, Π(0) = 0; value and gradient (gains and q0) finite."""
+    qd, dqd, _ = afx.PaperReference()(jnp.asarray(0.0))
+    _, grad = grad_fns
+    val, (gc, gq) = grad(afx.make_controller("afxntsm"), jnp.stack([qd, qd]), jnp.stack([dqd, dqd]))
+    leaves = [val, gq] + jax.tree_util.tree_leaves(gc)
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in leaves)
+    assert float(val) < 1e-3  # the disturbance pushes it off the reference only slightly
+
+
+def test_no_nan_when_s_crosses_zero(case2, grad_fns):
+    """s crosses 0 on both joints in Case 2 (exact sign); every signal stays finite."""
+    o = case2.trajectory.outputs
+    crossings = np.sum(np.diff(np.sign(o.s), axis=0) != 0, axis=0)
+    assert np.all(crossings > 0), crossings
+    assert all(np.all(np.isfinite(x)) for x in o)
+    # and through such crossings (t1 = 1 s from the paper start), the gradient is finite
+    _, grad = grad_fns
+    _, (gc, _) = grad(afx.make_controller("afxntsm"), Q0S, DQ0S)
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(gc))
+
+
+# -- batching ----------------------------------------------------------------------------------
+
+BATCH_OPTS = afx.SimOptions(t1=2.0)
+
+
+@pytest.fixture(scope="module")
+def batch_inputs():
+    key = jax.random.PRNGKey(1)
+    q0s = Q0 + jax.random.uniform(key, (5, 2), minval=-0.5, maxval=0.5)
+    dq0s = jnp.zeros((5, 2))
+    sys = afx.paper_system(2)
+    sysB = afx.broadcast_system(sys, 5)
+    sysB = eqx.tree_at(lambda s: s.fault.t_f, sysB, jnp.array([0.5, 1.0, 1.5, 0.2, 3.0]))
+    return sysB, q0s, dq0s
+
+
+def test_batch_equals_loop(batch_inputs):
+    sysB, q0s, dq0s = batch_inputs
+    res = afx.simulate_batch(sysB, q0s, dq0s, BATCH_OPTS, system_axis=0, chunk_size=2)  # 3 chunks, padded
+    for i in range(5):
+        sys_i = jax.tree_util.tree_map(lambda x: x[i] if eqx.is_array(x) else x, sysB)
+        sol = afx.simulate(sys_i, q0s[i], dq0s[i], BATCH_OPTS)
+        for name, a, b in zip(afx.Metrics._fields, res.metrics, sol.metrics):
+            assert_allclose(a[i], b, rtol=1e-12, atol=1e-15, err_msg=name)
+    assert np.all(res.status == 0)
+
+
+def test_float32_within_one_percent(case2):
+    sol = afx.simulate(afx.paper_system(2), Q0, DQ0, dtype=jnp.float32)
+    assert sol.trajectory.q.dtype == np.float32 and sol.status == "ok"
+    assert_allclose(sol.metrics.rms, case2.metrics.rms, rtol=0.01, atol=0)
+
+
+def test_adaptive_solver_agrees_with_rk4():
+    opts = afx.SimOptions(t1=3.0, solver="tsit5", adaptive=True, rtol=1e-8, atol=1e-10)
+    a = afx.simulate(afx.paper_system(2), Q0, DQ0, opts)
+    b = afx.simulate(afx.paper_system(2), Q0, DQ0, afx.SimOptions(t1=3.0))
+    assert a.status == "ok"
+    assert_allclose(a.metrics.rms, b.metrics.rms, rtol=1e-4, atol=0)
+
+
+def test_diverging_member_is_flagged_and_others_unchanged():
+    """θ1 = 1e6 with dt = 1e-2 blows up explicit RK4; its neighbours are untouched."""
+    opts = afx.SimOptions(t1=1.0, dt=1e-2)
+    sys = afx.paper_system(2)
+    sysB = eqx.tree_at(lambda s: s.controller.theta1, afx.broadcast_system(sys, 3), jnp.array([6.0, 1e6, 6.0]))
+    q0s = jnp.stack([Q0, Q0, Q0 + 0.1])
+    res = afx.simulate_batch(sysB, q0s, jnp.zeros((3, 2)), opts, system_axis=0)
+    assert afx.STATUS[res.status[1]] in ("diverged", "non-finite")
+    assert np.all(np.isnan(res.metrics.rms[1]))
+    for i in (0, 2):
+        solo = afx.simulate(sys, q0s[i], jnp.zeros(2), opts)
+        assert res.status[i] == 0
+        assert_allclose(res.metrics.rms[i], solo.metrics.rms, rtol=1e-12, atol=0)
+
+
+# -- bad input at the API ----------------------------------------------------------------------
+
+@pytest.mark.parametrize(
+    "gains, name",
+    [({"eta1": 1.2}, "eta1"), ({"eta2": 0.9}, "eta2"), ({"gamma10": 0.0}, "gamma10"),
+     ({"theta1": -1.0}, "theta1"), ({"lambda1": 0.0}, "lambda1"), ({"bogus": 1.0}, "bogus")],
+)
+def test_bad_gains_rejected_naming_the_gain(gains, name):
+    with pytest.raises(ValueError, match=name):
+        afx.make_controller("afxntsm", **gains)
+
+
+def test_bad_options_and_states_rejected():
+    with pytest.raises(ValueError, match="dt"):
+        afx.SimOptions(dt=0.0)
+    with pytest.raises(ValueError, match="t_final"):
+        afx.SimOptions(t1=-1.0)
+    with pytest.raises(ValueError, match="q0"):
+        afx.simulate(afx.paper_system(2), jnp.array([jnp.nan, 1.0]), DQ0)
+    with pytest.raises(ValueError, match="controller"):
+        afx.make_controller("pid")
+    with pytest.raises(ValueError, match="fault_joint"):
+        afx.gain_fault(joint=2, gain=0.7, t_f=2.0)

@@ -1,0 +1,133 @@
+"""Smooth bijections between unconstrained reals and admissible gains (SPEC §8).
+
+Admissible gains (SPEC §6): θ1, θ2, γ1, γ2, λ1..3 > 0; 0 < η1, γ10 < 1 < η2, γ20.
+
+- `Positive`: g = c·softplus(x), onto (0, ∞); the scale c (the starting gain)
+  makes an optimiser step in x a *relative* change of g.
+- `UnitInterval`: g = sigmoid(x), onto (0, 1).
+- `AboveOne`: g = 1 + c·softplus(x), onto (1, ∞).
+
+In floating point these maps saturate in the far tails (softplus(−1e3) = 0,
+sigmoid(1e3) = 1 exactly). The image is therefore clamped to the nearest
+*representable admissible* value (the smallest normal number above 0, the
+float just below or above 1), so every unconstrained x, however extreme, gives
+an admissible gain with a finite (there zero) gradient. The maps invert exactly
+wherever they do not saturate.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+
+def _floor_positive(g):
+    return jnp.maximum(g, jnp.finfo(g.dtype).tiny)
+
+
+def _softplus_inv(y):
+    """softplus⁻¹(y) = log(e^y − 1) = y + log(1 − e^{−y}), y > 0, stable for large y."""
+    return y + jnp.log(-jnp.expm1(-y))
+
+
+def _float(x):
+    x = jnp.asarray(x)
+    return x if jnp.issubdtype(x.dtype, jnp.floating) else x.astype(float)
+
+
+@dataclasses.dataclass(frozen=True)
+class Positive:
+    """g = c·softplus(x) ∈ (0, ∞), c > 0."""
+
+    scale: float = 1.0
+
+    def forward(self, x):
+        x = _float(x)
+        return _floor_positive(self.scale * jax.nn.softplus(x))
+
+    def inverse(self, g):
+        return _softplus_inv(_float(g) / self.scale)
+
+
+@dataclasses.dataclass(frozen=True)
+class UnitInterval:
+    """g = sigmoid(x) ∈ (0, 1)."""
+
+    def forward(self, x):
+        x = _float(x)
+        g = jax.nn.sigmoid(x)
+        return jnp.clip(g, jnp.finfo(g.dtype).tiny, jnp.nextafter(jnp.ones((), g.dtype), 0))
+
+    def inverse(self, g):
+        g = _float(g)
+        return jnp.log(g) - jnp.log1p(-g)
+
+
+@dataclasses.dataclass(frozen=True)
+class AboveOne:
+    """g = 1 + c·softplus(x) ∈ (1, ∞), c > 0."""
+
+    scale: float = 1.0
+
+    def forward(self, x):
+        x = _float(x)
+        g = 1 + self.scale * jax.nn.softplus(x)
+        return jnp.maximum(g, jnp.nextafter(jnp.ones((), g.dtype), 2))
+
+    def inverse(self, g):
+        return _softplus_inv((_float(g) - 1) / self.scale)
+
+
+#: The admissible range of every tunable gain (SPEC §6, §9 names).
+RANGES = {
+    "theta1": "positive", "theta2": "positive", "eta1": "unit", "eta2": "above_one",
+    "gamma1": "positive", "gamma2": "positive", "gamma10": "unit", "gamma20": "above_one",
+    "lambda1": "positive", "lambda2": "positive", "lambda3": "positive",
+}
+
+#: Gains tuned by default, per controller.
+TUNED = {
+    "fxntsm": ("theta1", "theta2", "eta1", "eta2", "gamma1", "gamma2", "gamma10", "gamma20"),
+    "afxntsm": ("theta1", "theta2", "eta1", "eta2", "gamma1", "gamma2", "gamma10", "gamma20",
+                "lambda1", "lambda2", "lambda3"),
+}
+
+
+def _bijection(name, g0):
+    kind = RANGES.get(name)
+    if kind is None:
+        raise ValueError(f"gain {name!r} is not tunable; tunable: {', '.join(RANGES)}")
+    if kind == "positive":
+        return Positive(g0)
+    if kind == "unit":
+        return UnitInterval()
+    return AboveOne(g0 - 1)
+
+
+@dataclasses.dataclass(frozen=True)
+class GainSpace:
+    """Maps a dict of unconstrained parameters {name: x} to admissible gains {name: g} and back.
+
+    Positive gains (and η2 − 1, γ20 − 1) are scaled by their starting values
+    (`from_gains`), so the starting point sits at x = softplus⁻¹(1) for them.
+    Hashable: it may be a static field of a jitted module.
+    """
+
+    bijections: tuple  # ((name, bijection), ...)
+
+    @classmethod
+    def from_gains(cls, initial_gains: dict, names=None) -> "GainSpace":
+        names = tuple(initial_gains) if names is None else tuple(names)
+        return cls(tuple((k, _bijection(k, float(initial_gains[k]))) for k in names))
+
+    @property
+    def names(self) -> tuple:
+        return tuple(k for k, _ in self.bijections)
+
+    def to_gains(self, params: dict) -> dict:
+        """Admissible gains from unconstrained parameters (jit/grad-able)."""
+        return {k: b.forward(params[k]) for k, b in self.bijections}
+
+    def to_params(self, gains: dict) -> dict:
+        """Unconstrained parameters of admissible gains (the inverse map)."""
+        return {k: b.inverse(gains[k]) for k, b in self.bijections}
