@@ -25,14 +25,16 @@ State space, per joint: ẋ = A x + B w with A = −diag(0, ω_1 … ω_N), B = 
 so D^{α} needs ẇ only through the small feedthrough d. α = 1 (μ = 0) gives
 c = 0, d = 1: y = w exactly (the integer-order limit).
 
-Accuracy (tests/test_fractional.py, RK4 at dt = 1e-3 s, default band
-[1e-3, 1e3] rad/s, 25 modes, on t ∈ [0.05, 10] s, errors relative to the
-peak of the exact result): ≲ 1e-3 for D^{α−1} and D^{α} of t, t², sin t, with
-α ∈ {0.3, 0.5, 0.9}; the error falls as ``n_modes`` grows (trapezoid rule,
-geometric convergence ~ e^{−π²/h}, h the ln ω spacing) until the band-edge
-floor (∝ ω_min t and 1/(ω_max t)). Memory: n_modes + 1 states per joint,
-no history. Stability of explicit RK4 needs ω_max·dt ≲ 2.7; the default
-band is meant for dt ≤ 1e-3 s.
+Accuracy (tests/test_fractional.py; RK4 at dt = 1e-3 s; default band
+[1e-4, 1e3] rad/s, 22 modes, i.e. 3 per decade; max error on t ∈ [0.05, 10] s
+relative to the peak of the exact result): ≤ 3e-5 for D^{α−1} and D^{α} of
+t, t², sin t with α ∈ {0.3, 0.5, 0.9} (tested at 1e-4); with 5 / 8 modes on
+the same band ≤ 0.18 / 0.03. The error falls geometrically with the number
+of modes (trapezoid rule, ~ e^{−π²/h}, h the ln ω spacing) down to the band
+floor (set by ω_min at large t and by ω_max at small t; t < 0.05 s lies
+outside the tested window). Memory: n_modes + 1 states per joint, no history.
+Stability of explicit RK4 needs ω_max·dt ≲ 2.7: the default band is meant
+for dt ≤ 1e-3 s (raise omega_max only with a smaller dt).
 """
 
 import equinox as eqx

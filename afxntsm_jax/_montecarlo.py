@@ -316,7 +316,7 @@ def plot_distributions(result: MonteCarloResult, out) -> list:
             ax.set_title(metric)
             ax.grid(alpha=0.3)
             if finite.size:
-                ax.legend(fontsize=8, loc="lower right" if kind == "cdf" else "upper right")
+                ax.legend(fontsize=8, loc="best")
             else:
                 ax.text(0.5, 0.5, "no finite values\n(e.g. no fault within T)", ha="center", va="center",
                         transform=ax.transAxes, color="gray")

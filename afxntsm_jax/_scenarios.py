@@ -1,7 +1,7 @@
 """Monte Carlo scenarios: distributions over initial state, fault, masses and disturbance (SPEC §1–§2).
 
 A `ScenarioConfig` holds one `Distribution` per scenario parameter (`PARAMETERS`).
-Scenario i of seed S is drawn from its own key, fold_in(fold_in(key(S), crc32(name)), i),
+Scenario i of seed S is drawn from uniforms of its own key, fold_in(fold_in(key(S), i), crc32(name)),
 so it does not depend on the number of scenarios, on chunking, on devices or on
 the other parameters: the first k scenarios of a run of n > k are those of a
 run of k. Parameters and defaults (the paper's Case 2, §6):
@@ -28,6 +28,7 @@ scalars or per-component arrays.
 """
 
 import dataclasses
+import functools
 import math
 import tomllib
 import zlib
@@ -39,7 +40,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._batch import broadcast_system
-from ._checks import check
 from ._presets import PAPER_Q0, make_controller, paper_system
 
 #: name → (shape, where n is the number of joints: "n" or an int; default; unit/meaning).
@@ -135,24 +135,28 @@ class Distribution:
                     raise ValueError(f"{name}: choice p must be {v.size} non-negative weights summing "
                                      f"to 1, got {self.arg('p')}")
 
-    def sample(self, key, shape, dtype):
-        """One draw of ``shape`` from ``key`` (pure JAX; vmapped over scenarios by `sample_inputs`)."""
-        a = {k: jnp.asarray(v, dtype) for k, v in self.args}
+    def transform(self, u):
+        """Draws from uniforms ``u`` in (0, 1), shape (B, *shape), by the inverse CDF (NumPy).
+
+        normal: z = Φ⁻¹(Φ(a) + u (Φ(b) − Φ(a))) with a, b the standardised bounds,
+        evaluated on the side of the lower tail (a > 0 is reflected) so that one-sided
+        truncations stay accurate; choice: the first value whose cumulative weight exceeds u.
+        """
+        a = {k: np.asarray(v, u.dtype) for k, v in self.args}
         if self.kind == "fixed":
-            return jnp.broadcast_to(a["value"], shape)
+            return np.broadcast_to(a["value"], u.shape).copy()
         if self.kind == "uniform":
-            lo, hi = jnp.broadcast_to(a["low"], shape), jnp.broadcast_to(a["high"], shape)
-            return lo + (hi - lo) * jax.random.uniform(key, shape, dtype)
+            return a["low"] + (a["high"] - a["low"]) * u
         if self.kind == "normal":
-            mean, std = jnp.broadcast_to(a["mean"], shape), jnp.broadcast_to(a["std"], shape)
-            lo, hi = (a["low"] - a["mean"]) / a["std"], (a["high"] - a["mean"]) / a["std"]
-            if np.all(np.isinf(self.arg("low"))) and np.all(np.isinf(self.arg("high"))):
-                z = jax.random.normal(key, shape, dtype)
-            else:
-                z = jax.random.truncated_normal(key, lo, hi, shape, dtype)
-            return mean + std * z
-        p = a.get("p")
-        return jax.random.choice(key, a["values"], shape, p=p)
+            lo = np.broadcast_to((a["low"] - a["mean"]) / a["std"], u.shape)
+            hi = np.broadcast_to((a["high"] - a["mean"]) / a["std"], u.shape)
+            flip = lo > 0
+            lo, hi = np.where(flip, -hi, lo), np.where(flip, -lo, hi)
+            cl, ch = _ndtr(lo), _ndtr(hi)
+            z = np.clip(_ndtri(cl + u * (ch - cl)), lo, hi)
+            return a["mean"] + a["std"] * np.where(flip, -z, z)
+        cum = np.cumsum(a["p"]) if "p" in a else np.arange(1, a["values"].size + 1) / a["values"].size
+        return a["values"][np.minimum(np.searchsorted(cum, u, side="right"), a["values"].size - 1)]
 
     def to_spec(self) -> dict:
         """The TOML/JSON table this distribution was read from (inverse of `from_spec`)."""
@@ -237,33 +241,98 @@ def sample_inputs(config: ScenarioConfig, n: int, seed: int, *, start: int = 0, 
         raise ValueError(f"n must be a positive integer, got {n!r}")
     if not (isinstance(seed, int) and 0 <= seed < 2**32):
         raise ValueError(f"seed must be an integer in [0, 2**32), got {seed!r}")
-    dtype = jnp.result_type(float)
-    root = jax.random.key(seed)
-    idx = jnp.arange(start, start + n, dtype=jnp.uint32)
+    layout = tuple((zlib.crc32(name.encode()), int(np.prod(_shape(name, n_joints), dtype=int)))
+                   for name, _ in config.dists)
+    u = _uniforms(seed, start, n, layout)
     out = {}
-    for name, dist in config.dists:
-        kp = jax.random.fold_in(root, zlib.crc32(name.encode()))
-        keys = jax.vmap(lambda i: jax.random.fold_in(kp, i))(idx)
-        shape = _shape(name, n_joints)
-        out[name] = np.asarray(jax.vmap(lambda k: dist.sample(k, shape, dtype))(keys))
+    for (name, dist), ui in zip(config.dists, u):
+        out[name] = dist.transform(np.asarray(ui)).reshape((n,) + _shape(name, n_joints))
     out["fault_joint"] = out["fault_joint"].astype(np.int64)
     _check_inputs(out, n_joints, config)
     return out
 
 
+_BLOCK = 4096  # scenarios per call of the uniform generator (one compilation for every n)
+
+
+def _uniforms(seed, start, n, layout):
+    """Per scenario i and parameter h: uniforms in (0, 1) from key fold_in(fold_in(key(seed), i), h)."""
+    blocks = []
+    for b in range(start, start + n, _BLOCK):
+        idx = jnp.arange(b, b + _BLOCK, dtype=jnp.uint32)
+        blocks.append([np.asarray(x)[: start + n - b] for x in _uniform_block(jnp.uint32(seed), idx, layout)])
+    return [np.concatenate(xs, 0) for xs in zip(*blocks)]
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def _uniform_block(seed, idx, layout):
+    dtype = jnp.result_type(float)
+    half_ulp = 0.5 * jnp.finfo(dtype).eps  # the [0, 1) grid of jax.random.uniform → the open (0, 1)
+    root = jax.random.key(seed)
+
+    def one(i):
+        k = jax.random.fold_in(root, i)
+        return tuple(jax.random.uniform(jax.random.fold_in(k, h), (size,), dtype) + half_ulp for h, size in layout)
+
+    return jax.vmap(one)(idx)
+
+
+_erfc = np.frompyfunc(math.erfc, 1, 1)
+
+
+def _ndtr(x):
+    """Standard normal CDF Φ(x) = erfc(−x/√2)/2 (NumPy, double precision)."""
+    return 0.5 * _erfc(-np.asarray(x, float) / math.sqrt(2)).astype(float)
+
+
+def _ndtri(p):
+    """Φ⁻¹(p) for p in (0, 1): Acklam's rational approximation (relative error 1e-9), then one
+    Halley step on Φ(x) − p, which brings it to double precision."""
+    p = np.asarray(p, float)
+    a = (-3.969683028665376e01, 2.209460984245205e02, -2.759285104469687e02, 1.383577518672690e02,
+         -3.066479806614716e01, 2.506628277459239e00)
+    b = (-5.447609879822406e01, 1.615858368580409e02, -1.556989798598866e02, 6.680131188771972e01,
+         -1.328068155288572e01)
+    c = (-7.784894002430293e-03, -3.223964580411365e-01, -2.400758277161838e00, -2.549732539343734e00,
+         4.374664141464968e00, 2.938163982698783e00)
+    d = (7.784695709041462e-03, 3.224671290700398e-01, 2.445134137142996e00, 3.754408661907416e00)
+    poly = lambda cs, x: functools.reduce(lambda acc, k: acc * x + k, cs, 0.0)  # noqa: E731
+    tail = np.minimum(p, 1 - p)
+    r = np.sqrt(-2 * np.log(np.clip(tail, 1e-300, 0.5)))
+    x_tail = poly(c, r) / (poly(d, r) * r + 1)
+    x_tail = np.where(p < 0.5, x_tail, -x_tail)
+    q = p - 0.5
+    q2 = q * q
+    x_mid = poly(a, q2) * q / (poly(b, q2) * q2 + 1)
+    x = np.where(tail < 0.02425, x_tail, x_mid)
+    e = np.where(p < 0.5, _ndtr(x) - p, (1 - p) - _ndtr(-x))  # Φ(x) − p without cancellation near 1
+    u = e * math.sqrt(2 * math.pi) * np.exp(x * x / 2)
+    return x - u / (1 + x * u / 2)
+
+
+def _check(name, x, ok, requirement, *, allow_inf=False):
+    """Rejects draws outside the admissible range, showing the first offending one and the count."""
+    x = np.asarray(x)
+    good = (~np.isnan(x) if allow_inf else np.isfinite(x)) & ok(np.where(np.isnan(x), 0, x))
+    if not good.all():
+        bad = x[~good]
+        raise ValueError(f"{name} must satisfy {requirement}, got {bad.flat[0]:.6g} ({bad.size} of {x.size} "
+                         f"draws); narrow or truncate its distribution")
+
+
 def _check_inputs(x, n_joints, config):
-    check("q0", x["q0"], np.isfinite, "finite values")
-    check("dq0", x["dq0"], np.isfinite, "finite values")
-    check("fault_time", x["fault_time"], lambda v: v >= 0, "fault_time >= 0", allow_inf=True)
-    check("fault_joint", x["fault_joint"], lambda v: (v >= 1) & (v <= n_joints), f"1 <= fault_joint <= {n_joints}")
+    _check("q0", x["q0"], np.isfinite, "finite values")
+    _check("dq0", x["dq0"], np.isfinite, "finite values")
+    _check("fault_time", x["fault_time"], lambda v: v >= 0, "fault_time >= 0", allow_inf=True)
+    _check("fault_joint", x["fault_joint"], lambda v: (v >= 1) & (v <= n_joints), f"1 <= fault_joint <= {n_joints}")
     jv = config["fault_joint"]
     vals = np.atleast_1d(jv.arg("values") if jv.kind == "choice" else jv.arg("value"))
-    check("fault_joint", vals, lambda v: v == np.round(v), "whole joint numbers")
-    check("fault_gain", x["fault_gain"], lambda v: v > -1, "fault_gain > -1 (total loss at -1)")
-    check("fault_bias", x["fault_bias"], np.isfinite, "finite values")
-    check("fault_zeta", x["fault_zeta"], lambda v: v > 0, "fault_zeta > 0", allow_inf=True)
-    check("mass_ratio", x["mass_ratio"], lambda v: v > 0, "mass_ratio > 0 (truncate a normal with low)")
-    check("disturbance", x["disturbance"], np.isfinite, "finite values")
+    _check("fault_joint", vals, lambda v: v == np.round(v), "whole joint numbers")
+    _check("fault_gain", x["fault_gain"], lambda v: v > -1, "fault_gain > -1 (total loss at -1)")
+    _check("fault_bias", x["fault_bias"], np.isfinite, "finite values")
+    _check("fault_zeta", x["fault_zeta"], lambda v: v > 0, "fault_zeta > 0", allow_inf=True)
+    _check("mass_ratio", x["mass_ratio"], lambda v: v > 0, "mass_ratio > 0 (truncate a normal with low)")
+    _check("disturbance", x["disturbance"], np.isfinite, "finite values")
 
 
 def scenario_systems(inputs: dict, controller, base=None):

@@ -1,14 +1,15 @@
 """Simulation: one jitted rollout, used for a single dense run and, vmapped, for batches (SPEC §4).
 
 The default is the paper setting: classical RK4 (`RK4`, a diffrax solver) at a constant
-step dt, metrics on the step grid. Each step is a diffrax solver step inside a
-`lax.scan`, so metrics accumulate in the scan carry and batch runs store no
-dense trajectory. ``adaptive=True`` integrates with `diffrax.diffeqsolve`
+step dt, metrics on the step grid. Each step is the explicit Runge–Kutta step
+of a diffrax solver's Butcher tableau, written out inside a `lax.scan`, so
+metrics accumulate in the scan carry and batch runs store no dense trajectory. ``adaptive=True`` integrates with `diffrax.diffeqsolve`
 (Tsit5, PID step control, the fault time as a jump time) and evaluates the
 same metrics on the saved grid.
 """
 
 import dataclasses
+import functools
 import math
 from typing import NamedTuple
 
@@ -97,6 +98,29 @@ def _health(y, bound):
     return jnp.where(~finite, NONFINITE, jnp.where(big, DIVERGED, OK))
 
 
+def explicit_rk_step(solver, f, t, y, h, k1):
+    """One step of the explicit Runge–Kutta method of ``solver`` (its diffrax Butcher tableau).
+
+    Written out stage by stage (unrolled, zero coefficients skipped), so XLA
+    fuses the whole step; diffrax's own `step` loops over stages instead.
+    ``k1`` = f(t, y) is passed in because the rollout already evaluated it.
+    Equals `diffrax.diffeqsolve` with the same solver at constant step (tested).
+    """
+    tab = getattr(solver, "tableau", None)
+    if tab is None:  # Euler
+        return jax.tree_util.tree_map(lambda y_, k_: y_ + h * k_, y, k1)
+
+    def combine(coeffs, ks):
+        terms = [(float(c), k) for c, k in zip(coeffs, ks) if c != 0]
+        return jax.tree_util.tree_map(lambda y_, *k_: y_ + h * sum(c * kk for (c, _), kk in zip(terms, k_)),
+                                      y, *[k for _, k in terms])
+
+    ks = [k1]
+    for a_i, c_i in zip(tab.a_lower, tab.c):
+        ks.append(f(t + float(c_i) * h, combine(a_i, ks)))
+    return combine(tab.b_sol, ks)
+
+
 def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, dense: bool = False):
     """Simulates one trajectory: returns (Metrics, status, Trajectory or None).
 
@@ -116,21 +140,21 @@ def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, den
     def observe(m, k, y):
         t = grid_t(k)
         _, out = system.evaluate(t, y)
-        w = jnp.where((k == 0) | (k == N), dt / 2, dt).astype(dtype)
+        w = jnp.where((k == 0) | (k == N), dt / 2, dt).astype(dtype)  # trapezoid weights
         return _metrics.update(m, t, out, w, t_f, opts.epsilon, opts.epsilon_s), out
 
     solver = _SOLVERS[opts.solver]()
-    term = diffrax.ODETerm(system.vector_field)
 
     if not opts.adaptive:
 
-        @jax.checkpoint
+        @functools.partial(jax.checkpoint, prevent_cse=False)  # safe in scan; lets XLA share sin/cos, logs
         def body(carry, k):
             y, status, m = carry
-            m, out = observe(m, k, y)
             t = grid_t(k)
-            state = solver.init(term, t, t + dt, y, None)
-            y1, _, _, _, _ = solver.step(term, t, grid_t(k + 1), y, None, state, False)
+            k1, out = system.evaluate(t, y)  # one evaluation: outputs at t_k and RK stage 1
+            w = jnp.where(k == 0, dt / 2, dt).astype(dtype)
+            m = _metrics.update(m, t, out, w, t_f, opts.epsilon, opts.epsilon_s)
+            y1 = explicit_rk_step(solver, system.vector_field, t, y, jnp.asarray(dt, dtype), k1)
             status = jnp.where(status == OK, _health(y1, opts.divergence_bound), status)
             y1 = _tree_where(status == OK, y1, y)
             return (y1, status, m), ((y, out) if dense else None)
@@ -138,6 +162,7 @@ def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, den
         carry0 = (y0, jnp.asarray(OK), m0)
         (yN, status, m), stacked = jax.lax.scan(body, carry0, jnp.arange(N))
     else:
+        term = diffrax.ODETerm(system.vector_field)
         ts = grid_t(jnp.arange(N + 1))
         controller = diffrax.ClipStepSizeController(
             diffrax.PIDController(rtol=opts.rtol, atol=opts.atol), jump_ts=jnp.reshape(t_f, (1,))

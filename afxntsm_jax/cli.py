@@ -13,6 +13,7 @@ import sys
 COMMANDS = {
     "simulate": "simulate",
     "montecarlo": "montecarlo",
+    "paper": "paper",
     "bounds": "bounds",
     "settling": "settling",
 }

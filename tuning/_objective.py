@@ -3,21 +3,24 @@
 For gains g(x) (`GainSpace`) and a batch of B scenarios (initial states and
 fault times),
 
-    J(x) = (1/B) Σ_b j_b,
-    j_b  = r̄_b / r_ref + w_E E_b / E_ref + w_U Ū_b / U_ref + w_C C̄_b / C_ref   if member b is ok,
-    j_b  = w_fail                                                            otherwise,
+    J(x) = (1/B) Σ_b [ok_b r̄_b / r_ref + (1 − ok_b) w_fail]
+           + Σ_{k ∈ E, U, C} w_k max(X_k / β_k − 1, 0)²,
+    X_k  = (1/B) Σ_b [ok_b m_{k,b} + (1 − ok_b) m_{k,ref}] / m_{k,ref},
 
-with r̄ the per-joint RMS of e averaged over the joints, E = ∫‖u‖² dt, Ū the
-peak |u_i| averaged over the joints and C̄ the chattering index (total
-variation of u_i per second) averaged over the joints (SPEC §5). The
-references (r_ref, E_ref, U_ref, C_ref) are the batch means at the starting
-gains (`calibrate`), so J = 1 + w_E + w_U + w_C there and the weights are
-dimensionless.
+with r̄ the per-joint RMS of e averaged over the joints (the paper's metric),
+and the penalised metrics m_E = E = ∫‖u‖² dt, m_U = Ū the peak |u_i|
+averaged over the joints, m_C = C̄ the chattering index (total variation of
+u_i per second) averaged over the joints (SPEC §5). The references (r_ref,
+m_{k,ref}) are the batch means at the starting gains (`calibrate`), so the
+X_k are ratios to the starting gains and the budgets β_k (default 1) say
+"no more energy / peak torque / chattering than the starting gains". Above its
+budget a penalty grows quadratically, so the gains cannot grow without bound.
 
 A member whose rollout fails (RK4 unstable at large gains: status ≠ ok) costs
-the constant w_fail and contributes *no* gradient: its vector-Jacobian product
-is discarded by a select inside a custom VJP, so inf·0 in the failed member's
-backward pass can never reach the batch gradient as NaN.
+the constant w_fail and contributes *no* gradient: `Objective.value_and_grad`
+forms the gradient member by member and discards a failed member's
+vector-Jacobian product by a select, so inf·0 in its backward pass can never
+reach the batch gradient as NaN (use it rather than `jax.grad` of the value).
 
 The sign of the reaching law may be smoothed to s/(|s| + φ) through the
 controllers' ``phi`` field (SPEC §3); φ is an argument (traced), so it can be
@@ -63,15 +66,21 @@ def make_scenarios(key, batch: int, *, q0=afx.PAPER_Q0, q0_spread: float = 0.25,
 
 
 class Weights(NamedTuple):
-    """Dimensionless penalty weights w_E, w_U, w_C and the cost w_fail of a failed member."""
+    """Penalty weights w_E, w_U, w_C, budgets β_E, β_U, β_C (ratios to the starting gains), cost w_fail."""
 
-    energy: float = 1.0
-    peak_torque: float = 0.0
-    chattering: float = 0.0
+    energy: float = 100.0
+    peak_torque: float = 100.0
+    chattering: float = 100.0
+    energy_budget: float = 1.0
+    peak_torque_budget: float = 1.0
+    chattering_budget: float = 1.0
     failure: float = 10.0
 
-    def vector(self):
-        return jnp.asarray([1.0, self.energy, self.peak_torque, self.chattering])
+    def penalty_weights(self):
+        return jnp.asarray([self.energy, self.peak_torque, self.chattering])
+
+    def budgets(self):
+        return jnp.asarray([self.energy_budget, self.peak_torque_budget, self.chattering_budget])
 
 
 def with_gains(system: afx.ClosedLoop, gains: dict, phi=None) -> afx.ClosedLoop:
@@ -103,36 +112,33 @@ def _terms_and_status(gains, system, q0, dq0, t_f, phi, opts):
     return member_terms(metrics), status
 
 
-@eqx.filter_custom_vjp
-def _masked_terms(gains, system, q0, dq0, t_f, phi, opts):
-    """Terms and status of one member; the gradient w.r.t. ``gains`` is 0 when status ≠ ok."""
-    return _terms_and_status(gains, system, q0, dq0, t_f, phi, opts)
-
-
-@_masked_terms.def_fwd
-def _masked_terms_fwd(perturbed, gains, system, q0, dq0, t_f, phi, opts):
-    f = lambda g: _terms_and_status(g, system, q0, dq0, t_f, phi, opts)  # noqa: E731
-    terms, vjp_fn, status = jax.vjp(f, gains, has_aux=True)
-    return (terms, status), (vjp_fn, status)
-
-
-@_masked_terms.def_bwd
-def _masked_terms_bwd(residuals, grad_obj, perturbed, gains, system, q0, dq0, t_f, phi, opts):
-    vjp_fn, status = residuals
-    ct_terms = grad_obj[0]
-    if ct_terms is None:
-        return jax.tree_util.tree_map(jnp.zeros_like, gains)
-    (g,) = vjp_fn(ct_terms)
+def _aggregate(raw, status, scales, weights: Weights):
+    """J from the raw terms (B, 4) and status (B,) of a batch (module docstring)."""
     ok = status == OK
-    return jax.tree_util.tree_map(lambda x: jnp.where(ok, x, jnp.zeros_like(x)), g)
+    okf = ok.astype(raw.dtype)
+    ratios = jnp.where(ok[:, None], raw / scales, 1.0)  # failed members: neutral ratio 1
+    rms_cost = jnp.mean(jnp.where(ok, ratios[:, 0], weights.failure))
+    X = jnp.mean(ratios[:, 1:], axis=0)
+    excess = jnp.maximum(X / weights.budgets() - 1, 0)
+    loss = rms_cost + jnp.sum(weights.penalty_weights() * excess**2)
+    rms_ok = jnp.sum(okf * ratios[:, 0]) / jnp.maximum(jnp.sum(okf), 1)
+    aux = dict(terms=jnp.concatenate([rms_ok[None], X]), fail_fraction=1 - jnp.mean(okf))
+    return loss, aux
+
+
+def _select(keep, tree):
+    """Zeroes the members (leading axis) of ``tree`` where ``keep`` is False; a select, so NaN-safe."""
+    return jax.tree_util.tree_map(lambda x: jnp.where(keep, x, jnp.zeros_like(x)), tree)
 
 
 class Objective(eqx.Module):
-    """J(x) over a scenario batch (module docstring); `__call__` returns (J, aux).
+    """J(x) over a scenario batch (module docstring).
 
     ``system`` is the base closed loop (plant, fault profile and gain, disturbance;
     its controller supplies every gain that is not tuned); ``opts`` the
-    simulation setting; ``scales`` the references (r_ref, E_ref, U_ref, C_ref).
+    simulation setting; ``scales`` the references (r_ref, E_ref, U_ref, C_ref);
+    ``outlier_factor`` κ and ``max_member_grad`` G_max the robust-gradient
+    thresholds (`value_and_grad`).
     """
 
     system: afx.ClosedLoop
@@ -140,36 +146,74 @@ class Objective(eqx.Module):
     opts: afx.SimOptions = eqx.field(static=True)
     weights: Weights = eqx.field(static=True)
     scales: jnp.ndarray
+    outlier_factor: float = eqx.field(static=True, default=10.0)
+    max_member_grad: float = eqx.field(static=True, default=float("inf"))
+
+    def _member(self, params, q0, dq0, t_f, phi):
+        gains = self.space.to_gains(params)
+        return _terms_and_status(gains, self.system, q0, dq0, t_f, phi, self.opts)
 
     def terms(self, params, batch: Scenarios, phi=0.0):
-        """Raw terms (B, 4) (order `TERMS`) and status (B,) of every member, failed members masked for grad."""
-        gains = self.space.to_gains(params)
-        one = lambda q0, dq0, t_f: _masked_terms(gains, self.system, q0, dq0, t_f, phi, self.opts)  # noqa: E731
-        return jax.vmap(one)(batch.q0, batch.dq0, batch.t_f)
+        """Raw terms (B, 4) in the order of `TERMS`, and status (B,), of every member."""
+        return jax.vmap(lambda *m: self._member(params, *m, phi))(batch.q0, batch.dq0, batch.t_f)
 
     def __call__(self, params, batch: Scenarios, phi=0.0):
-        """J and aux = {terms: batch means of the normalised terms over ok members, fail_fraction}."""
+        """J and aux = {terms: (r̄/r_ref over ok members, X_E, X_U, X_C), fail_fraction}."""
         raw, status = self.terms(params, batch, phi)
+        return _aggregate(raw, status, self.scales, self.weights)
+
+    def value_and_grad(self, params, batch: Scenarios, phi=0.0):
+        """((J, aux), ∇_x J) with a per-member gradient that is robust by construction.
+
+        ∇J = Σ_b (∂J/∂raw_b)·(∂raw_b/∂x) is formed member by member, g_b. A
+        member's contribution is kept only if the member is ok, g_b is finite,
+        ‖g_b‖ ≤ κ · median_b ‖g_b‖ (over the ok members) and B ‖g_b‖ ≤ G_max
+        (``max_member_grad``: the member's own cost j_b ~ 1 cannot truly change
+        by more than G_max per unit of x, x being log-like); the kept sum is
+        rescaled by n_ok / n_kept. Failed members carry no gradient
+        (their cost is the constant w_fail). The outlier rule exists because the
+        discrete-time law has rare, huge derivative spikes: Π(e) = η1 |e|^{η1−1}
+        (eq. 18) is sampled at a grid point close to a zero crossing of e, where
+        ∂Π/∂e ∝ |e|^{η1−2}. aux gains ``grad_kept`` (n_kept / n_ok).
+        """
+
+        def one(q0, dq0, t_f):
+            f = lambda p: self._member(p, q0, dq0, t_f, phi)  # noqa: E731
+            raw, vjp_fn, status = jax.vjp(f, params, has_aux=True)
+            return raw, status, vjp_fn
+
+        raw, status, vjps = jax.vmap(one)(batch.q0, batch.dq0, batch.t_f)
+        (loss, aux), ct = jax.value_and_grad(_aggregate, has_aux=True)(raw, status, self.scales, self.weights)
+        per = jax.vmap(lambda v, c: v(c)[0])(vjps, ct)  # {name: (B,)}
+        stacked = jnp.stack(jax.tree_util.tree_leaves(per), axis=-1)  # (B, P)
         ok = status == OK
-        normalised = jnp.where(ok[:, None], raw / self.scales, 0.0)
-        cost = jnp.where(ok, normalised @ self.weights.vector(), self.weights.failure)
-        n_ok = jnp.maximum(jnp.sum(ok), 1)
-        aux = dict(
-            terms=jnp.sum(normalised, axis=0) / n_ok,
-            fail_fraction=1 - jnp.mean(ok.astype(raw.dtype)),
-        )
-        return jnp.mean(cost), aux
+        finite = jnp.all(jnp.isfinite(stacked), axis=-1)
+        eligible = ok & finite
+        norm = jnp.sqrt(jnp.sum(jnp.where(eligible[:, None], stacked, 0.0) ** 2, axis=-1))
+        median = jnp.nanmedian(jnp.where(eligible, norm, jnp.nan))
+        B = norm.shape[0]
+        keep = eligible & (norm <= self.outlier_factor * median) & (B * norm <= self.max_member_grad)
+        n_ok, n_keep = jnp.sum(ok), jnp.sum(keep)
+        scale = jnp.where(n_keep > 0, n_ok / jnp.maximum(n_keep, 1), 0.0)
+        grads = jax.tree_util.tree_map(lambda x: scale * jnp.sum(x, axis=0), _select(keep, per))
+        aux = dict(aux, grad_kept=jnp.where(n_ok > 0, n_keep / jnp.maximum(n_ok, 1), 0.0))
+        return (loss, aux), grads
 
     def metrics(self, params, batch: Scenarios, phi=0.0):
-        """Full `afx.Metrics` (leading axis B) and status of every member (no gradient masking)."""
+        """Full `afx.Metrics` (leading axis B) and status of every member."""
         gains = self.space.to_gains(params)
         one = lambda q0, dq0, t_f: member_metrics(gains, self.system, q0, dq0, t_f, phi, self.opts)  # noqa: E731
         return jax.vmap(one)(batch.q0, batch.dq0, batch.t_f)
 
 
-def make_objective(system, space: GainSpace, opts: afx.SimOptions, weights: Weights = Weights()) -> Objective:
+def make_objective(system, space: GainSpace, opts: afx.SimOptions, weights: Weights = Weights(),
+                   outlier_factor: float = 10.0, max_member_grad: float = float("inf")) -> Objective:
     """An uncalibrated objective (unit scales); see `calibrate`."""
-    return Objective(system, space, opts, weights, jnp.ones(len(TERMS)))
+    if not outlier_factor >= 1:
+        raise ValueError(f"outlier_factor must be >= 1, got {outlier_factor}")
+    if not max_member_grad > 0:
+        raise ValueError(f"max_member_grad must be > 0, got {max_member_grad}")
+    return Objective(system, space, opts, weights, jnp.ones(len(TERMS)), outlier_factor, max_member_grad)
 
 
 @eqx.filter_jit

@@ -61,11 +61,12 @@ class Tuner(eqx.Module):
     def step(self, params, state: TunerState, batch: Scenarios):
         """One optimiser step on J (with φ_k): returns (params, state, metrics).
 
-        ``metrics``: loss J(x_k) before the step, the normalised terms, the fraction
-        of failed members, φ_k and the global gradient norm (before clipping).
+        ``metrics``: loss J(x_k) before the step, the normalised terms, the fractions
+        of failed members and of kept member gradients, φ_k and the global
+        gradient norm (before clipping).
         """
         phi = self.phi(state.step)
-        (loss, aux), grads = jax.value_and_grad(self.objective, has_aux=True)(params, batch, phi)
+        (loss, aux), grads = self.objective.value_and_grad(params, batch, phi)
         updates, opt_state = self.optimizer.update(grads, state.opt_state, params)
         params = optax.apply_updates(params, updates)
         metrics = dict(loss=loss, phi=phi, grad_norm=optax.global_norm(grads), **aux)

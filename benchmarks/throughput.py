@@ -1,0 +1,177 @@
+"""Throughput benchmark (issue 7): this project against NumPy RK4 and scipy, side by side, one run.
+
+    python -m benchmarks.throughput [--quick] [--json]
+
+Workload: Case 2 (AFxNTSM, fault gain 0.7 on joint 2), q0 uniform within
+±0.5 rad of the paper's, t_f uniform in [1, 5] s, RK4, dt = 1e-3, T = 10 s
+(``--quick``: T = 1 s). Reported as trajectory-steps per second (B·N / wall
+time of a warm call) and as ratios. Before measuring, the harness checks that
+all three implementations agree on the RMS (1e-6 relative, float64).
+
+The local CPU is split into one XLA device per core
+(``--xla_force_host_platform_device_count``, unless XLA_FLAGS is already set),
+so `simulate_batch` shards each chunk over all cores; NumPy runs single-threaded
+element-wise ops as a user's script would.
+"""
+
+import os
+
+if "XLA_FLAGS" not in os.environ:
+    os.environ["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={os.cpu_count()}"
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import resource  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+import equinox as eqx  # noqa: E402
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+import afxntsm_jax as afx  # noqa: E402
+
+from . import numpy_closed_loop as npcl  # noqa: E402
+
+
+def log(*a):
+    print(*a, file=sys.stderr, flush=True)
+
+
+def workload(B, seed=0, dt=1e-3):
+    """q0 within ±0.5 rad of the paper's; t_f uniform in [1, 5] s, on the step grid (so a
+    fixed-step RK4 never straddles the fault switch and all three methods can agree to 1e-6)."""
+    rng = np.random.default_rng(seed)
+    q0 = np.asarray(afx.PAPER_Q0) + rng.uniform(-0.5, 0.5, (B, 2))
+    t_f = np.round(rng.uniform(1.0, 5.0, B) / dt) * dt
+    return q0, np.zeros((B, 2)), t_f
+
+
+def jax_batch(q0, dq0, t_f, opts, dtype):
+    B = len(q0)
+    sysB = eqx.tree_at(lambda s: s.fault.t_f, afx.broadcast_system(afx.paper_system(2), B), jnp.asarray(t_f))
+    return lambda: afx.simulate_batch(sysB, jnp.asarray(q0), jnp.asarray(dq0), opts, system_axis=0, dtype=dtype)
+
+
+def timed(fn, repeat=1):
+    """(first-call seconds, best warm seconds, result)."""
+    t = time.perf_counter()
+    out = fn()
+    first = time.perf_counter() - t
+    best = np.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t)
+    return first, best, out
+
+
+def scipy_single(q0, t_f, t1, dt):
+    """scipy solve_ivp (RK45, max_step = dt, tight tolerances) on the NumPy right-hand side, B = 1."""
+    from scipy.integrate import solve_ivp
+
+    grid = np.linspace(0.0, t1, round(t1 / dt) + 1)
+    y0 = np.concatenate([q0, [0.0, 0.0], np.zeros(3)])
+    f = lambda t, y: npcl.rhs(t, y[:, None], np.array([t_f]), 0.7)[0][:, 0]  # noqa: E731
+    sol = solve_ivp(f, (0.0, t1), y0, method="RK45", t_eval=grid, max_step=dt, rtol=1e-10, atol=1e-12)
+    qd1 = 1.45 - 1.4 * np.exp(-grid) + 0.6 * np.exp(-4 * grid)
+    qd2 = 1.25 + np.exp(-grid) - 0.5 * np.exp(-4 * grid)
+    e = np.stack([sol.y[0] - qd1, sol.y[1] - qd2])
+    return np.sqrt(np.mean(e**2, axis=1))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="T = 1 s instead of 10 s")
+    ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    args = ap.parse_args(argv)
+    t1 = 1.0 if args.quick else 10.0
+    dt = 1e-3
+    opts = afx.SimOptions(t1=t1, dt=dt)
+    N = opts.n_steps
+    log(f"devices: {jax.devices()}; T = {t1} s, dt = {dt} s, N = {N} steps")
+    res = {"t_final": t1, "dt": dt, "machine": f"{platform.processor() or platform.machine()}, "
+           f"{os.cpu_count()} cores", "devices": len(jax.devices()), "jax": jax.__version__}
+    sps = {}
+    compile_s = {}
+
+    # --- agreement (float64): JAX vs NumPy on 16 members, JAX vs scipy on one --------------------
+    q0, dq0, t_f = workload(16)
+    jr = jax_batch(q0, dq0, t_f, opts, jnp.float64)().metrics.rms
+    nr = npcl.simulate_rk4(q0, dq0, t_f, t1=t1, dt=dt)
+    t = time.perf_counter()
+    sr = scipy_single(q0[0], t_f[0], t1, dt)
+    scipy_s = time.perf_counter() - t
+    agree = {"jax_vs_numpy": float(np.max(np.abs(jr / nr - 1))), "jax_vs_scipy": float(np.max(np.abs(jr[0] / sr - 1)))}
+    log(f"RMS agreement (max relative): {agree}")
+    if max(agree.values()) > 1e-6:
+        raise SystemExit(f"implementations disagree on the RMS: {agree}")
+    res["rms_agreement"] = agree
+    sps["scipy_single"] = N / scipy_s
+    log(f"scipy solve_ivp RK45 single: {scipy_s:.2f} s")
+
+    # --- JAX batched --------------------------------------------------------------------------
+    for B in (1, 256, 4096):
+        q0, dq0, t_f = workload(B)
+        for name, dtype in (("f64", jnp.float64), ("f32", jnp.float32)):
+            first, warm, _ = timed(jax_batch(q0, dq0, t_f, opts, dtype), repeat=2 if B < 4096 else 1)
+            sps[f"jax_{name}_B{B}"] = B * N / warm
+            if B == 4096 and name == "f64":
+                compile_s["forward"] = first - warm
+            log(f"jax {name} B={B}: first {first:.2f} s, warm {warm:.3f} s, {B * N / warm:.3g} traj-steps/s")
+
+    # --- NumPy RK4 vectorised over the batch ------------------------------------------------------
+    q0, dq0, t_f = workload(4096)
+    n_np = min(N, 1000)  # NumPy's cost per step is constant: time 1 s of simulated time
+    t = time.perf_counter()
+    npcl.simulate_rk4(q0, dq0, t_f, t1=n_np * dt, dt=dt)
+    np_s = time.perf_counter() - t
+    sps["numpy_f64_B4096"] = 4096 * n_np / np_s
+    log(f"numpy B=4096: {np_s:.2f} s for {n_np} steps, {sps['numpy_f64_B4096']:.3g} traj-steps/s")
+
+    # --- gradient of the batch-mean RMS w.r.t. all gains (B = 64) -------------------------------
+    B = 64
+    q0, dq0, t_f = workload(B)
+    sys0 = afx.paper_system(2)
+
+    def loss(ctrl):
+        s = eqx.tree_at(lambda s: s.controller, sys0, ctrl)
+        m, _, _ = jax.vmap(lambda q, tf: afx.rollout(eqx.tree_at(lambda s: s.fault.t_f, s, tf), q, jnp.zeros(2), opts))(
+            jnp.asarray(q0), jnp.asarray(t_f))
+        return jnp.mean(m.rms)
+
+    fwd = jax.jit(loss)
+    grad = jax.jit(jax.grad(loss))
+    ctrl = sys0.controller
+    f_first, f_warm, _ = timed(lambda: jax.block_until_ready(fwd(ctrl)), repeat=2)
+    g_first, g_warm, g = timed(lambda: jax.block_until_ready(grad(ctrl)), repeat=2)
+    compile_s["grad"] = g_first - g_warm
+    res["grad_over_forward"] = g_warm / f_warm
+    res["grad_adjoint"] = "reverse mode through lax.scan, one jax.checkpoint per step"
+    log(f"grad B={B}: forward {f_warm:.3f} s, grad {g_warm:.3f} s, ratio {g_warm / f_warm:.2f}")
+
+    res["traj_steps_per_s"] = sps
+    res["ratio_jax_f64_vs_numpy"] = sps["jax_f64_B4096"] / sps["numpy_f64_B4096"]
+    res["ratio_jax_f32_vs_numpy"] = sps["jax_f32_B4096"] / sps["numpy_f64_B4096"]
+    res["ratio_single_vs_scipy"] = sps["jax_f64_B1"] / sps["scipy_single"]
+    res["compile_s"] = compile_s
+    res["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    if args.json:
+        json.dump(res, sys.stdout, indent=2)
+        print()
+    else:
+        print("| measure | value |\n|---|---|")
+        for k, v in sps.items():
+            print(f"| {k} traj-steps/s | {v:.3g} |")
+        for k in ("ratio_jax_f64_vs_numpy", "ratio_jax_f32_vs_numpy", "ratio_single_vs_scipy", "grad_over_forward"):
+            print(f"| {k} | {res[k]:.2f} |")
+        print(f"| compile forward / grad (s) | {compile_s['forward']:.1f} / {compile_s['grad']:.1f} |")
+        print(f"| peak RSS (MB) | {res['peak_rss_mb']:.0f} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,79 @@
+"""`afxntsm simulate` (SPEC §9): JSON keys, presets and overrides, one-line errors with exit code 2."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from afxntsm_jax.cli import main
+
+
+def run_cli(capsys, *argv):
+    try:
+        code = main(list(argv))
+    except SystemExit as exc:  # argparse errors
+        code = exc.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--set", "eta1=1.2"], "eta1"),
+        (["--set", "eta2=0.9"], "eta2"),
+        (["--set", "gamma10=0"], "gamma10"),
+        (["--set", "theta1=-1"], "theta1"),
+        (["--set", "lambda1=0"], "lambda1"),
+        (["--set", "bogus=1"], "bogus"),
+        (["--set", "theta1"], "theta1"),
+        (["--dt", "0"], "dt"),
+        (["--dt", "-1e-3"], "dt"),
+        (["--t-final", "0"], "t_final"),
+        (["--q0", "nan", "1"], "q0"),
+        (["--controller", "pid"], "pid"),
+        (["--fault-joint", "3"], "fault-joint"),
+        (["--fault-zeta", "-1"], "fault_zeta"),
+    ],
+)
+def test_bad_input_one_line_error_exit_2(capsys, argv, needle):
+    code, out, err = run_cli(capsys, "simulate", "--t-final", "0.01", *argv) if "--t-final" not in argv else run_cli(capsys, "simulate", *argv)
+    assert code == 2
+    assert out == ""
+    lines = [ln for ln in err.strip().splitlines() if not ln.startswith("usage:") and not ln.startswith("  ")]
+    assert len(lines) == 1 and "error" in lines[0] and needle in lines[0], err
+    assert "Traceback" not in err
+
+
+def test_bad_input_from_a_real_process_has_no_traceback():
+    p = subprocess.run([sys.executable, "-m", "afxntsm_jax.cli", "simulate", "--set", "eta1=1.2"],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "Traceback" not in p.stderr and "eta1" in p.stderr
+    assert p.stdout == ""
+
+
+def test_json_keys_and_overrides_after_preset(capsys, tmp_path):
+    png = tmp_path / "run.png"
+    code, out, err = run_cli(
+        capsys, "simulate", "--case", "paper2", "--t-final", "0.5", "--fault-time", "0.2",
+        "--set", "theta1=5", "--json", "--plot", str(png),
+    )
+    assert code == 0
+    obj = json.loads(out)  # exactly one JSON object on stdout
+    for key in ("rms", "max_abs_u", "energy", "settling_time", "reaching_time", "xi_hat_final",
+                "post_fault_rms", "post_fault_peak", "status", "config"):
+        assert key in obj, key
+    assert len(obj["rms"]) == 2 and len(obj["xi_hat_final"]) == 3
+    cfg = obj["config"]
+    assert cfg["controller"] == "afxntsm" and cfg["fault_time"] == 0.2 and cfg["gains"]["theta1"] == 5.0
+    assert cfg["gains"]["lambda1"] == 20.0 and cfg["t_final"] == 0.5
+    assert obj["status"] == "ok" and png.stat().st_size > 10_000
+
+
+def test_case1_has_no_fault_and_fixed_xi(capsys):
+    code, out, _ = run_cli(capsys, "simulate", "--case", "paper1", "--t-final", "0.5", "--json")
+    obj = json.loads(out)
+    assert code == 0 and obj["config"]["controller"] == "fxntsm" and obj["config"]["fault"] is False
+    assert obj["xi_hat_final"] == [1.0, 0.5, 0.1]
+    assert obj["post_fault_rms"] == [None, None]  # no fault within the horizon

@@ -1,0 +1,375 @@
+"""Monte Carlo sampler and runner (issue 6): determinism, chunk/device invariance, resume after a kill."""
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import afxntsm_jax as afx
+from afxntsm_jax import cli
+from afxntsm_jax._scenarios import ScenarioConfig, parse_sample_flag, sample_inputs, scenario_systems
+
+from conftest import assert_allclose
+
+#: Every parameter sampled, all faults within the short horizon.
+TOML = """
+[scenario.q0]
+dist = "uniform"
+low = [0.5, 1.0]
+high = [1.5, 2.0]
+[scenario.dq0]
+dist = "normal"
+mean = 0.0
+std = 0.2
+low = -0.5
+high = 0.5
+[scenario.fault_time]
+dist = "uniform"
+low = 0.2
+high = 0.8
+[scenario.fault_joint]
+dist = "choice"
+values = [1, 2]
+[scenario.fault_gain]
+dist = "uniform"
+low = -0.5
+high = 0.9
+[scenario.fault_bias]
+dist = "normal"
+mean = 0.0
+std = 0.5
+[scenario.fault_zeta]
+dist = "choice"
+values = [inf, 10.0]
+[scenario.mass_ratio]
+dist = "normal"
+mean = 1.25
+std = 0.1
+low = 0.8
+high = 1.7
+[scenario.disturbance]
+dist = "uniform"
+low = 0.0
+high = 2.0
+"""
+N, SEED, CHUNK = 60, 3, 5
+OPTS = afx.SimOptions(t1=1.0, dt=2e-3)
+CLI_ARGS = ["--n", str(N), "--seed", str(SEED), "--t-final", "1", "--dt", "0.002", "--chunk-size", str(CHUNK),
+            "--no-figures", "--no-progress", "--json"]
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.fixture(scope="module")
+def tmp(tmp_path_factory):
+    d = tmp_path_factory.mktemp("mc")
+    (d / "mc.toml").write_text(TOML)
+    return d
+
+
+@pytest.fixture(scope="module")
+def config(tmp):
+    return afx.load_scenario_config(tmp / "mc.toml")[0]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def launched(tmp):
+    """Starts the two CLI subprocesses first, so that they compile while this process does.
+
+    - "two": the run on 2 forced CPU devices;
+    - "killed": a run SIGKILLed by a watcher thread as soon as its first chunk file exists.
+    """
+    two = _cli_subprocess(["--config", str(tmp / "mc.toml"), "--out", str(tmp / "two"), *CLI_ARGS],
+                          {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
+    killed = _cli_subprocess(["--config", str(tmp / "mc.toml"), "--out", str(tmp / "killed"), *CLI_ARGS])
+    chunks = tmp / "killed" / "chunks"
+    state = {}
+
+    def watch():
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and killed.poll() is None:
+            if chunks.is_dir() and any(f.endswith(".npz") for f in os.listdir(chunks)):
+                break
+            time.sleep(0.002)
+        killed.send_signal(signal.SIGKILL)
+        killed.communicate()
+        state["saved"] = sorted(f for f in os.listdir(chunks) if f.endswith(".npz")) if chunks.is_dir() else []
+        state["results_existed"] = (tmp / "killed" / "results.npz").exists()
+
+    watcher = threading.Thread(target=watch, daemon=True)
+    watcher.start()
+    yield dict(two=two, killed_watcher=watcher, killed_state=state)
+    for p in (two, killed):
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+
+
+@pytest.fixture(scope="module")
+def ref(tmp, config):
+    """The uninterrupted single-device reference run (chunks of 5, the last of 12 full)."""
+    return afx.run_montecarlo(config, N, SEED, ("afxntsm",), OPTS, out=str(tmp / "ref"), chunk_size=CHUNK)
+
+
+def _cli_subprocess(args, env_extra=None):
+    env = dict(os.environ)
+    env.pop("XLA_FLAGS", None)
+    env.update(env_extra or {})
+    return subprocess.Popen([sys.executable, "-m", "afxntsm_jax.cli", "montecarlo", *args], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _assert_same_npz(path_a, path_b, *, rtol, atol):
+    with np.load(path_a) as a, np.load(path_b) as b:
+        assert sorted(a.files) == sorted(b.files)
+        for k in a.files:
+            if a[k].dtype.kind in "fc":
+                assert_allclose(a[k], b[k], rtol=rtol, atol=atol, err_msg=k)
+            else:
+                np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def _same(ra, rb, *, rtol, atol, name="afxntsm"):
+    np.testing.assert_array_equal(ra.status[name], rb.status[name])
+    for f in afx.Metrics._fields:
+        assert_allclose(getattr(ra.metrics[name], f), getattr(rb.metrics[name], f), rtol=rtol, atol=atol, err_msg=f)
+
+
+# --- sampler -------------------------------------------------------------------------------------
+
+
+def test_sampler_is_keyed_per_scenario(config):
+    a = sample_inputs(config, 50, 7)
+    b = sample_inputs(config, 50, 7)
+    head = sample_inputs(config, 20, 7)
+    tail = sample_inputs(config, 30, 7, start=20)
+    other = sample_inputs(config, 50, 8)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+        np.testing.assert_array_equal(a[k][:20], head[k], err_msg=k)
+        np.testing.assert_array_equal(a[k][20:], tail[k], err_msg=k)
+    for k in ("q0", "dq0", "fault_time", "fault_gain", "mass_ratio", "disturbance"):
+        assert not np.any(a[k] == other[k]), k
+    # Changing one parameter's distribution leaves the others' draws unchanged.
+    c = sample_inputs(config.replace(fault_time={"dist": "uniform", "low": 0.0, "high": 5.0}), 50, 7)
+    np.testing.assert_array_equal(a["q0"], c["q0"])
+    assert not np.any(a["fault_time"] == c["fault_time"])
+
+
+def test_sampler_distributions(config):
+    n = 4000
+    x = sample_inputs(config, n, 11)
+    assert x["q0"].shape == (n, 2) and x["mass_ratio"].shape == (n, 2) and x["fault_time"].shape == (n,)
+    lo, hi = np.array([0.5, 1.0]), np.array([1.5, 2.0])
+    assert np.all((x["q0"] >= lo) & (x["q0"] <= hi))
+    # Means within 5 standard errors: uniform (lo + hi)/2 with σ = (hi − lo)/√12.
+    assert_allclose(x["q0"].mean(0), (lo + hi) / 2, rtol=0, atol=5 * (1 / np.sqrt(12)) / np.sqrt(n))
+    assert_allclose(x["fault_bias"].mean(), 0.0, rtol=0, atol=5 * 0.5 / np.sqrt(n))
+    assert_allclose(x["fault_bias"].std(), 0.5, rtol=0, atol=5 * 0.5 / np.sqrt(2 * n))
+    assert np.all((x["mass_ratio"] >= 0.8) & (x["mass_ratio"] <= 1.7))
+    assert np.all(np.abs(x["dq0"]) <= 0.5)
+    assert set(np.unique(x["fault_joint"])) == {1, 2}
+    assert set(np.unique(x["fault_zeta"]).tolist()) == {10.0, np.inf}
+    assert_allclose(np.mean(x["fault_joint"] == 2), 0.5, rtol=0, atol=5 * 0.5 / np.sqrt(n))
+    weighted = config.replace(fault_joint={"dist": "choice", "values": [1, 2], "p": [0.9, 0.1]})
+    assert_allclose(np.mean(sample_inputs(weighted, n, 11)["fault_joint"] == 1), 0.9, rtol=0,
+                    atol=5 * 0.3 / np.sqrt(n))
+    # The default config is the paper's Case 2, fixed.
+    d = sample_inputs(ScenarioConfig.from_dict(), 3, 0)
+    assert_allclose(d["q0"], [[1.0, 1.5]] * 3, rtol=0, atol=0)
+    assert_allclose(d["mass_ratio"], 1.25, rtol=0, atol=0)
+    assert np.all(np.isinf(d["fault_zeta"])) and np.all(d["fault_joint"] == 2)
+
+
+def test_inverse_normal_cdf_against_scipy():
+    from scipy import special
+
+    from afxntsm_jax._scenarios import _ndtr, _ndtri
+
+    p = np.concatenate([np.geomspace(1e-300, 0.4999, 500), 1 - np.geomspace(1e-16, 0.4999, 500),
+                        np.linspace(0.001, 0.999, 999)])
+    assert_allclose(_ndtri(p), special.ndtri(p), rtol=1e-13, atol=1e-13)
+    x = np.linspace(-30, 8, 381)
+    assert_allclose(_ndtr(x), special.ndtr(x), rtol=1e-12, atol=0)
+
+
+def test_scenario_systems_map_inputs(config):
+    """Member i equals the Case-2 loop built by hand from scenario i's inputs."""
+    x = sample_inputs(config, 3, 5)
+    system, q0, dq0 = scenario_systems(x, "afxntsm")
+    nominal = afx.paper_plant(nominal=True)
+    for i in range(3):
+        j = int(x["fault_joint"][i]) - 1
+        fault = afx.ActuatorFault(
+            t_f=x["fault_time"][i], zeta=jnp.full(2, x["fault_zeta"][i]),
+            gain=jnp.zeros(2).at[j].set(x["fault_gain"][i]), bias=jnp.zeros(2).at[j].set(x["fault_bias"][i]),
+        )
+        plant = dataclasses.replace(nominal, m1=0.4 * x["mass_ratio"][i, 0], m2=1.2 * x["mass_ratio"][i, 1])
+        want = dataclasses.replace(afx.paper_system(2, fault=fault), plant=plant,
+                                   disturbance=afx.Disturbance(jnp.asarray(x["disturbance"][i])))
+        got = jax.tree_util.tree_map(lambda v: v[i] if eqx.is_array(v) else v, system)
+        assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(want)
+        for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+            assert_allclose(a, b, rtol=1e-15, atol=0)
+    assert_allclose(q0, x["q0"], rtol=0, atol=0)
+    assert_allclose(dq0, x["dq0"], rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("spec, match", [
+    ({"q0": {"dist": "gamma"}}, "q0: dist must be one of"),
+    ({"q0": {"dist": "uniform", "low": 2.0}}, "q0: dist = 'uniform' needs high"),
+    ({"q0": {"dist": "uniform", "low": 2.0, "high": 1.0}}, "q0: uniform needs low <= high"),
+    ({"q0": {"dist": "uniform", "low": 0, "high": 1, "std": 1}}, "q0: unknown key"),
+    ({"fault_time": {"dist": "normal", "mean": 1.0, "std": 0.0}}, "fault_time: normal needs"),
+    ({"fault_joint": {"dist": "uniform", "low": 1, "high": 2}}, "fault_joint: use dist"),
+    ({"fault_joint": {"dist": "choice", "values": [1, 3]}}, "fault_joint must satisfy"),
+    ({"fault_joint": {"dist": "choice", "values": [1, 2], "p": [0.5, 0.6]}}, "fault_joint: choice p"),
+    ({"mass_ratio": {"dist": "normal", "mean": 0.1, "std": 1.0}}, "mass_ratio must satisfy"),
+    ({"fault_gain": -1.5}, "fault_gain must satisfy"),
+    ({"masses": 1.0}, "unknown scenario parameter"),
+])
+def test_bad_config_names_the_value(spec, match):
+    with pytest.raises(ValueError, match=match):
+        sample_inputs(ScenarioConfig.from_dict(spec), 200, 0)
+
+
+def test_sample_flag_parses_toml():
+    assert parse_sample_flag("fault_time=3") == ("fault_time", 3)
+    assert parse_sample_flag("q0=[1, 2]") == ("q0", [1, 2])
+    assert parse_sample_flag('fault_zeta={dist = "choice", values = [inf, 2]}')[1] == {
+        "dist": "choice", "values": [float("inf"), 2]}
+    with pytest.raises(ValueError, match="--sample q0"):
+        parse_sample_flag("q0={dist = uniform}")
+
+
+# --- runner --------------------------------------------------------------------------------------
+
+
+def test_same_seed_identical_and_equal_to_simulate_batch(ref, config):
+    again = afx.run_montecarlo(config, N, SEED, ("afxntsm",), OPTS, chunk_size=CHUNK)
+    _same(ref, again, rtol=0, atol=0)
+    for k in ref.inputs:
+        np.testing.assert_array_equal(ref.inputs[k], again.inputs[k])
+    # The runner is simulate_batch on the sampled scenarios, chunk for chunk.
+    system, q0, dq0, _ = afx.sample_scenarios(config, N, SEED, "afxntsm")
+    direct = afx.simulate_batch(system, q0, dq0, OPTS, system_axis=0, chunk_size=CHUNK)
+    np.testing.assert_array_equal(direct.status, ref.status["afxntsm"])
+    for f in afx.Metrics._fields:
+        assert_allclose(getattr(direct.metrics, f), getattr(ref.metrics["afxntsm"], f), rtol=0, atol=0, err_msg=f)
+    assert ref.summary["n_ok"] + ref.summary["n_failed"] == N
+    ok = ref.status["afxntsm"] == afx._simulate.OK
+    assert ok.sum() >= N // 2  # the scenarios are mostly benign: statistics are over many runs
+    rms1 = ref.metrics["afxntsm"].rms[ok, 0]
+    s = ref.summary["metrics"]["rms_e1"]
+    assert_allclose([s["mean"], s["p50"], s["max"]], [rms1.mean(), np.median(rms1), rms1.max()], rtol=1e-15, atol=0)
+
+
+def test_chunk_size_does_not_change_results(ref, config):
+    one = afx.run_montecarlo(config, N, SEED, ("afxntsm",), OPTS, chunk_size=N)
+    # Bitwise for most fields; accumulated sums may differ by a few ulps between vectorisations.
+    _same(ref, one, rtol=1e-12, atol=1e-12)
+
+
+def test_resume_in_process_and_manifest(ref, tmp, config):
+    d = tmp / "partial"
+    # Copy 5 of the reference's 12 chunks, as if a run had stopped there.
+    (d / "chunks").mkdir(parents=True)
+    (d / "manifest.json").write_bytes((tmp / "ref" / "manifest.json").read_bytes())
+    for k in (0, 1, 2, 7, 11):
+        name = f"afxntsm-{k:06d}.npz"
+        (d / "chunks" / name).write_bytes((tmp / "ref" / "chunks" / name).read_bytes())
+    afx.run_montecarlo(config, N, SEED, ("afxntsm",), OPTS, out=str(d), chunk_size=CHUNK)
+    _assert_same_npz(d / "results.npz", tmp / "ref" / "results.npz", rtol=0, atol=0)
+    with pytest.raises(ValueError, match="differs in: seed"):
+        afx.run_montecarlo(config, N, SEED + 1, ("afxntsm",), OPTS, out=str(d), chunk_size=CHUNK)
+
+
+def test_two_forced_cpu_devices_equal_one(ref, tmp, launched):
+    stdout, stderr = launched["two"].communicate(timeout=300)
+    assert launched["two"].returncode == 0, stderr
+    summary = json.loads(stdout)
+    assert summary["devices"] == 2 and summary["n"] == N
+    # Bitwise but for a few ulps in accumulated sums (energy, chattering, Ξ̂) between vectorisations.
+    _assert_same_npz(tmp / "two" / "results.npz", tmp / "ref" / "results.npz", rtol=1e-12, atol=1e-12)
+
+
+def test_killed_run_resumes_to_same_results(ref, tmp, launched):
+    launched["killed_watcher"].join(timeout=300)
+    state = launched["killed_state"]
+    saved = state["saved"]
+    assert 1 <= len(saved) < N // CHUNK, saved  # killed mid-run
+    assert not state["results_existed"]
+    chunks = tmp / "killed" / "chunks"
+    before = {f: (chunks / f).stat().st_mtime_ns for f in saved}
+    args = ["--config", str(tmp / "mc.toml"), "--out", str(tmp / "killed"), *CLI_ARGS]
+    assert cli.main(["montecarlo", *args]) == 0
+    assert {f: (chunks / f).stat().st_mtime_ns for f in saved} == before  # loaded, not recomputed
+    assert len(os.listdir(chunks)) == N // CHUNK
+    _assert_same_npz(tmp / "killed" / "results.npz", tmp / "ref" / "results.npz", rtol=0, atol=0)
+
+
+def test_cli_two_controllers(ref, tmp, capsys):
+    out = tmp / "cli"
+    rc = cli.main(["montecarlo", "--config", str(tmp / "mc.toml"), "--controller", "afxntsm,ctc",
+                   "--out", str(out), *[a for a in CLI_ARGS if a != "--no-figures"]])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["controllers"] == ["afxntsm", "ctc"]
+    for key in ("n_ok", "n_failed", "metrics"):
+        assert set(summary[key]) == {"afxntsm", "ctc"}
+    assert set(summary["metrics"]["ctc"]) == {"rms_e1", "rms_e2", "post_fault_peak", "settling_time",
+                                              "max_abs_u", "energy"}
+    assert set(summary["metrics"]["ctc"]["energy"]) == {"n", "mean", "std", "p5", "p50", "p95", "max"}
+    assert summary["n_ok"]["afxntsm"] == ref.summary["n_ok"]
+    assert summary["metrics"]["afxntsm"] == ref.summary["metrics"]
+    assert summary["devices"] == 1 and summary["wall_s"] > 0
+    for f in ("results.npz", "summary.json", "cdf.png", "hist.png"):
+        assert (out / f).stat().st_size > 0
+    with np.load(out / "results.npz") as z:
+        assert z["ctc.rms"].shape == (N, 2) and z["input.q0"].shape == (N, 2)
+        np.testing.assert_array_equal(z["afxntsm.rms"], ref.metrics["afxntsm"].rms)
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--n", "4", "--controller", "afxntsm,nope"], "unknown controller 'nope'"),
+    (["--n", "4", "--sample", "mass_ratio={dist='normal', mean=0.1, std=1.0}"], "mass_ratio must satisfy"),
+    (["--n", "4", "--sample", "fault_time=oops"], "--sample fault_time"),
+    (["--n", "4", "--set", "k_s=3", "--controller", "afxntsm"], "k_s belong to none"),
+    (["--seed", "1"], "number of scenarios is missing"),
+])
+def test_cli_bad_input_one_line_error(argv, match, capsys):
+    assert cli.main(["montecarlo", *argv, "--json"]) == 2
+    err = capsys.readouterr()
+    assert err.out == ""
+    last = err.err.strip().splitlines()[-1]
+    assert last.startswith("afxntsm montecarlo: error:") and match in last, err.err
+    assert "Traceback" not in err.err
+
+
+@pytest.mark.slow
+def test_two_processes_jax_distributed_equal_one(ref, tmp):
+    """Two JAX processes (jax.distributed, coordinator on localhost) split the chunks; process 0
+    assembles a results.npz equal to the single-process one."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        port = s.getsockname()[1]
+    out = tmp / "multi"
+    args = ["--config", str(tmp / "mc.toml"), "--out", str(out), *CLI_ARGS,
+            "--coordinator", f"localhost:{port}", "--num-processes", "2"]
+    procs = [_cli_subprocess([*args, "--process-id", str(i)]) for i in (1, 0)]
+    outs = [p.communicate(timeout=600) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], [e for _, e in outs]
+    assert json.loads(outs[0][0]) == {"process": 1, "processes": 2, "out": str(out)}
+    assert json.loads(outs[1][0])["processes"] == 2
+    _assert_same_npz(out / "results.npz", tmp / "ref" / "results.npz", rtol=0, atol=0)

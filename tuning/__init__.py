@@ -1,0 +1,18 @@
+"""Gradient-based gain tuning of FxNTSM / AFxNTSM through the simulator, on optax (SPEC §8).
+
+- `GainSpace` (`_bijections`): smooth bijections x ↔ admissible gains;
+- `Objective` (`_objective`): mean RMS over a scenario batch + budget penalties,
+  failed members masked, robust per-member gradient;
+- `Tuner`, `TunerState` (`_tuner`): optax optimiser, pure jitted ``step``;
+- `tune`, `TuneConfig` (`_loop`): outer loop with progress, atomic
+  checkpoints, exact resume, history, plots and held-out evaluation;
+- `nelder_mead` (`_baseline`): the derivative-free baseline.
+"""
+
+from ._baseline import BaselineResult, nelder_mead
+from ._bijections import RANGES, TUNED, AboveOne, GainSpace, Positive, UnitInterval
+from ._loop import CHECKPOINT, Setup, TuneConfig, load_checkpoint, save_checkpoint, train, tune
+from ._objective import (
+    TERMS, Objective, Scenarios, Weights, calibrate, make_objective, make_scenarios, member_metrics, with_gains,
+)
+from ._tuner import Tuner, TunerState, default_optimizer

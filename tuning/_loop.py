@@ -1,0 +1,317 @@
+"""The outer tuning loop: I/O only — progress, atomic checkpoints, exact resume, history, plots, evaluation.
+
+Training: Case-2 closed loop (fault F = (0, 0.7 u2), abrupt), one fixed batch of
+B scenarios (initial states spread around the paper's q(0), fault times spread)
+at a cheaper setting (default T = 4 s, dt = 2e-3 s), φ annealed. Evaluation:
+the exact law (φ = 0) on a held-out batch drawn with another key, at the paper
+setting (T = 10 s, dt = 1e-3 s), for the starting gains, the tuned gains and the
+derivative-free baseline given the same number of simulated trajectories.
+
+A checkpoint (``checkpoint.npz``: x_k, the optax state, k, the history and the
+configuration) is written every ``checkpoint_every`` steps to a temporary file
+then moved into place with `os.replace`, so a kill at any time leaves either the
+previous or the next checkpoint. Batches are pure functions of the seed and the
+step is deterministic, so a resumed run reproduces an uninterrupted one exactly.
+"""
+
+import csv
+import dataclasses
+import io
+import json
+import os
+import sys
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import afxntsm_jax as afx
+
+from ._baseline import nelder_mead
+from ._bijections import TUNED, GainSpace
+from ._objective import Objective, Weights, calibrate, make_objective, make_scenarios
+from ._tuner import Tuner, default_optimizer
+
+CHECKPOINT = "checkpoint.npz"
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneConfig:
+    """Everything that defines a tuning run (a resumed run must have the same)."""
+
+    controller: str = "afxntsm"
+    steps: int = 150
+    batch: int = 16
+    seed: int = 0
+    learning_rate: float = 0.05
+    max_grad_norm: float = 1.0
+    phi0: float = 0.05
+    phi1: float = 5e-4
+    train_t1: float = 4.0
+    train_dt: float = 2e-3
+    heldout_batch: int = 32
+    heldout_t1: float = 10.0
+    heldout_dt: float = 1e-3
+    q0_spread: float = 0.25
+    dq0_spread: float = 0.1
+    t_f_min: float = 1.0
+    t_f_max: float = 3.0
+    checkpoint_every: int = 10
+    weights: Weights = Weights()
+    outlier_factor: float = 10.0
+    divergence_bound: float = 1e3
+
+    def __post_init__(self):
+        if self.controller not in TUNED:
+            raise ValueError(f"--controller must be one of {', '.join(TUNED)}, got {self.controller!r}")
+        for name in ("steps", "batch", "checkpoint_every", "heldout_batch"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0 <= self.t_f_min <= self.t_f_max:
+            raise ValueError(f"need 0 <= t_f_min <= t_f_max, got {self.t_f_min}, {self.t_f_max}")
+
+    def to_json(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["weights"] = self.weights._asdict()
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict) -> "TuneConfig":
+        return cls(**{**d, "weights": Weights(**d["weights"])})
+
+
+class Setup:
+    """The objects a run needs, rebuilt identically from a `TuneConfig`."""
+
+    def __init__(self, cfg: TuneConfig):
+        self.cfg = cfg
+        controller = afx.make_controller(cfg.controller)
+        self.system = afx.paper_system(2, controller)  # Case-2 fault; t_f set per scenario
+        self.initial_gains = {k: v for k, v in afx.gains(controller).items() if k in TUNED[cfg.controller]}
+        self.space = GainSpace.from_gains(self.initial_gains, TUNED[cfg.controller])
+        self.x0 = self.space.to_params(self.initial_gains)
+        key = jax.random.PRNGKey(cfg.seed)
+        spread = dict(q0_spread=cfg.q0_spread, dq0_spread=cfg.dq0_spread, t_f_range=(cfg.t_f_min, cfg.t_f_max))
+        self.train_batch = make_scenarios(jax.random.fold_in(key, 0), cfg.batch, **spread)
+        self.heldout_batch = make_scenarios(jax.random.fold_in(key, 1), cfg.heldout_batch, **spread)
+        train_opts = afx.SimOptions(t1=cfg.train_t1, dt=cfg.train_dt, divergence_bound=cfg.divergence_bound)
+        self.objective = calibrate(
+            make_objective(self.system, self.space, train_opts, cfg.weights, cfg.outlier_factor),
+            self.x0, self.train_batch)
+        self.tuner = Tuner(self.objective, default_optimizer(cfg.learning_rate, cfg.max_grad_norm),
+                           cfg.steps, cfg.phi0, cfg.phi1)
+
+    def heldout_objective(self) -> Objective:
+        opts = afx.SimOptions(t1=self.cfg.heldout_t1, dt=self.cfg.heldout_dt,
+                              divergence_bound=self.cfg.divergence_bound)
+        obj = make_objective(self.system, self.space, opts, self.cfg.weights, self.cfg.outlier_factor)
+        return calibrate(obj, self.x0, self.heldout_batch)
+
+
+@eqx.filter_jit
+def _value(objective, params, batch):
+    return objective(params, batch, 0.0)[0]
+
+
+@eqx.filter_jit
+def _metrics(objective, params, batch):
+    return objective.metrics(params, batch, 0.0)
+
+
+def _write_atomic(path, write):
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "wb") as f:
+        write(f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def save_checkpoint(out_dir, cfg, params, state, history):
+    leaves = jax.tree_util.tree_leaves(state)
+    arrays = {f"x_{k}": np.asarray(v) for k, v in params.items()}
+    arrays.update({f"state_{i}": np.asarray(v) for i, v in enumerate(leaves)})
+    meta = json.dumps(dict(config=cfg.to_json(), history=history))
+
+    def write(f):
+        np.savez(f, meta=np.asarray(meta), **arrays)
+
+    _write_atomic(os.path.join(out_dir, CHECKPOINT), write)
+
+
+def load_checkpoint(path, setup: Setup):
+    """(params, state, history) from a checkpoint; ValueError if its configuration differs."""
+    with np.load(path) as z:
+        meta = json.loads(str(z["meta"]))
+        if TuneConfig.from_json(meta["config"]) != setup.cfg:
+            raise ValueError(f"{path} was written with another configuration: {meta['config']}")
+        params = {k: jnp.asarray(z[f"x_{k}"]) for k in setup.space.names}
+        template = setup.tuner.init(setup.x0)
+        treedef = jax.tree_util.tree_structure(template)
+        n = treedef.num_leaves
+        state = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(z[f"state_{i}"]) for i in range(n)])
+    return params, state, meta["history"]
+
+
+def write_history(out_dir, history):
+    _write_atomic(os.path.join(out_dir, "history.json"), lambda f: f.write(json.dumps(history, indent=1).encode()))
+    if not history:
+        return
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(history[0]))
+    w.writeheader()
+    w.writerows(history)
+    _write_atomic(os.path.join(out_dir, "history.csv"), lambda f: f.write(buf.getvalue().encode()))
+
+
+def _row(k, params, metrics, space):
+    terms = np.asarray(metrics["terms"]).tolist()
+    row = dict(step=k, loss=float(metrics["loss"]), rms_ratio=terms[0], energy_ratio=terms[1],
+               peak_torque_ratio=terms[2], chattering_ratio=terms[3],
+               fail_fraction=float(metrics["fail_fraction"]), grad_kept=float(metrics["grad_kept"]),
+               grad_norm=float(metrics["grad_norm"]), phi=float(metrics["phi"]))
+    row.update({k: float(v) for k, v in space.to_gains(params).items()})
+    return row
+
+
+def train(setup: Setup, out_dir, *, resume=False, progress=True):
+    """Runs (or resumes) the gradient tuner; returns (x_K, history)."""
+    cfg = setup.cfg
+    os.makedirs(out_dir, exist_ok=True)
+    ckpt = os.path.join(out_dir, CHECKPOINT)
+    if os.path.exists(ckpt) and not resume:
+        raise FileExistsError(f"{ckpt} exists: pass --resume, or choose another --out")
+    if resume and os.path.exists(ckpt):
+        params, state, history = load_checkpoint(ckpt, setup)
+    else:
+        params, state, history = setup.x0, setup.tuner.init(setup.x0), []
+    start = int(state.step)
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=cfg.steps, initial=start, desc="tuning", unit="step", file=sys.stderr, disable=not progress)
+    for k in range(start, cfg.steps):
+        new_params, state, metrics = setup.tuner.step(params, state, setup.train_batch)
+        history.append(_row(k, params, metrics, setup.space))
+        params = new_params
+        bar.update(1)
+        bar.set_postfix(loss=f"{history[-1]['loss']:.4f}", kept=f"{history[-1]['grad_kept']:.2f}")
+        if (k + 1) % cfg.checkpoint_every == 0 or k + 1 == cfg.steps:
+            save_checkpoint(out_dir, cfg, params, state, history)
+            write_history(out_dir, history)
+    bar.close()
+    if start == cfg.steps:
+        write_history(out_dir, history)
+    return params, history
+
+
+def _summary(objective, params, batch):
+    m, status = _metrics(objective, params, batch)
+    ok = np.asarray(status) == 0
+    mean = lambda x: float(np.mean(np.asarray(x)[ok])) if ok.any() else float("nan")  # noqa: E731
+    return dict(
+        rms_mean=mean(np.mean(m.rms, axis=-1)), energy_mean=mean(m.energy),
+        peak_torque_mean=mean(np.mean(m.max_abs_u, axis=-1)), chattering_mean=mean(np.mean(m.chattering, axis=-1)),
+        rms_per_joint=[mean(np.asarray(m.rms)[:, j]) for j in range(m.rms.shape[-1])],
+        loss=float(_value(objective, params, batch)), n_failed=int((~ok).sum()),
+    )
+
+
+def derivative_free(setup: Setup, budget_trajectories: int):
+    """Nelder–Mead on J (exact law, φ = 0) over the training batch, ⌊budget / B⌋ evaluations."""
+    names = setup.space.names
+    obj, batch = setup.objective, setup.train_batch
+    to_params = lambda v: {k: jnp.asarray(v[i]) for i, k in enumerate(names)}  # noqa: E731
+    f = lambda v: float(_value(obj, to_params(v), batch))  # noqa: E731
+    x0 = np.array([float(setup.x0[k]) for k in names])
+    res = nelder_mead(f, x0, max_evaluations=budget_trajectories // setup.cfg.batch)
+    return to_params(res.x), res
+
+
+def _mpl():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_loss(history, path, *, batch, df_history=None, final_exact=None):
+    """J against simulated trajectories: the gradient tuner (J with φ_k) and Nelder–Mead (best so far, φ = 0)."""
+    plt = _mpl()
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    steps = np.array([r["step"] for r in history])
+    ax.plot((steps + 1) * batch, [r["loss"] for r in history], lw=1.3, label="gradient (adam), J with annealed φ")
+    if final_exact is not None and len(history):
+        ax.plot([(steps[-1] + 1) * batch], [final_exact], "o", color="C0", label="gradient, final, exact law (φ = 0)")
+    if df_history:
+        n = np.arange(1, len(df_history) + 1) * batch
+        ax.plot(n, df_history, lw=1.3, color="C1", label="Nelder–Mead, best so far, exact law")
+    ax.set_xlabel("simulated trajectories")
+    ax.set_ylabel("training objective J (dimensionless)")
+    ax.set_title("Gain tuning: objective vs simulation budget")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_gains(history, final_gains, initial_gains, path):
+    """Every tuned gain divided by its starting value, against step (log scale)."""
+    plt = _mpl()
+    fig, ax = plt.subplots(figsize=(8, 4.2))
+    steps = [r["step"] for r in history] + [len(history)]
+    for k in final_gains:
+        ratio = [r[k] / initial_gains[k] for r in history] + [final_gains[k] / initial_gains[k]]
+        ax.plot(steps, ratio, lw=1.2, label=k, ls="-" if k.startswith(("theta", "gamma")) else "--")
+    ax.set_yscale("log")
+    ax.set_xlabel("step")
+    ax.set_ylabel("gain / starting gain (dimensionless)")
+    ax.set_title("Tuned gains relative to the paper's")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def tune(cfg: TuneConfig, out_dir, *, resume=False, progress=True, evaluate=True) -> dict:
+    """Trains, then (``evaluate``) runs the baseline and the held-out evaluation; writes plots and result.json."""
+    t_start = time.time()
+    setup = Setup(cfg)
+    x, history = train(setup, out_dir, resume=resume, progress=progress)
+    n_sim = cfg.steps * cfg.batch
+    gains = lambda p: {k: float(v) for k, v in setup.space.to_gains(p).items()}  # noqa: E731
+    result = dict(
+        controller=cfg.controller,
+        initial_gains=dict(setup.initial_gains), tuned_gains=gains(x),
+        train_loss=[float(_value(setup.objective, setup.x0, setup.train_batch)),
+                    float(_value(setup.objective, x, setup.train_batch))],
+        n_simulations=n_sim, heldout=None, derivative_free=None,
+    )
+    df_history = None
+    if evaluate:
+        if progress:
+            print(f"derivative-free baseline (Nelder–Mead, {n_sim} trajectories)...", file=sys.stderr)
+        x_df, res = derivative_free(setup, n_sim)
+        df_history = res.history
+        result["derivative_free"] = dict(gains=gains(x_df), train_loss=res.value,
+                                         n_evaluations=res.n_evaluations,
+                                         n_simulations=res.n_evaluations * cfg.batch)
+        if progress:
+            print(f"held-out evaluation ({cfg.heldout_batch} scenarios, exact law, "
+                  f"T = {cfg.heldout_t1:g} s, dt = {cfg.heldout_dt:g} s)...", file=sys.stderr)
+        ho = setup.heldout_objective()
+        result["heldout"] = {name: _summary(ho, p, setup.heldout_batch)
+                             for name, p in (("initial", setup.x0), ("tuned", x), ("derivative_free", x_df))}
+    plot_loss(history, os.path.join(out_dir, "loss.png"), batch=cfg.batch, df_history=df_history,
+              final_exact=result["train_loss"][1])
+    plot_gains(history, result["tuned_gains"], setup.initial_gains, os.path.join(out_dir, "gains.png"))
+    result["config"] = cfg.to_json()
+    result["wall_time_s"] = time.time() - t_start
+    _write_atomic(os.path.join(out_dir, "result.json"),
+                  lambda f: f.write(json.dumps(result, indent=2, allow_nan=True).encode()))
+    return result
