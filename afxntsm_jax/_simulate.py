@@ -39,7 +39,9 @@ _SOLVERS = {
 class SimOptions:
     """Static options of a rollout (changing one recompiles).
 
-    - ``t1``: horizon T, s; ``dt``: step (and output spacing), s;
+    - ``t1``: horizon T, s; ``dt``: integration step, s;
+    - ``save_every``: outputs and metrics every ``save_every`` steps (output
+      spacing ``dt * save_every``; default 1, the paper's grid);
     - ``solver``: a name in `SOLVERS` ("rk4" default);
     - ``adaptive``: diffeqsolve with PID step control (``rtol``, ``atol``,
       at most ``max_steps``), outputs still every ``dt``;
@@ -59,6 +61,7 @@ class SimOptions:
     epsilon: float = 1e-3
     epsilon_s: float = 1e-2
     divergence_bound: float = 1e6
+    save_every: int = 1
 
     def __post_init__(self):
         check("t_final", self.t1, lambda v: v > 0, "t_final > 0")
@@ -66,15 +69,30 @@ class SimOptions:
         check("dt", self.dt, lambda v: v <= self.t1, f"dt <= t_final = {self.t1}")
         check("epsilon", self.epsilon, lambda v: v > 0, "epsilon > 0")
         check("epsilon_s", self.epsilon_s, lambda v: v > 0, "epsilon_s > 0")
+        if not isinstance(self.save_every, int) or self.save_every < 1:
+            raise ValueError(f"save_every must be a positive integer, got {self.save_every!r}")
+        self.n_outputs  # t1 must be a whole number of output intervals
         if self.solver not in _SOLVERS:
             raise ValueError(f"unknown solver {self.solver!r}; choose from {', '.join(_SOLVERS)}")
 
     @property
     def n_steps(self) -> int:
+        """Integration steps in [0, t1]."""
         n = round(self.t1 / self.dt)
         if not math.isclose(n * self.dt, self.t1, rel_tol=1e-9):
             raise ValueError(f"t_final = {self.t1} must be a whole number of steps dt = {self.dt}")
         return n
+
+    @property
+    def n_outputs(self) -> int:
+        """Output intervals N: the grid has N + 1 points t_k = k dt save_every."""
+        if self.n_steps % self.save_every:
+            raise ValueError(f"save_every = {self.save_every} must divide the {self.n_steps} steps")
+        return self.n_steps // self.save_every
+
+    @property
+    def dt_out(self) -> float:
+        return self.dt * self.save_every
 
 
 class Trajectory(NamedTuple):
@@ -130,34 +148,41 @@ def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, den
     it never produces NaN.
     """
     dtype = jnp.result_type(q0)
-    N, dt = opts.n_steps, opts.dt
+    N, dt, se, dt_out = opts.n_outputs, opts.dt, opts.save_every, opts.dt_out
     y0 = system.initial_state(q0, dq0)
     y0 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), y0)
     t_f = system.fault.t_f
     m0 = _metrics.init(system.n, dtype)
-    grid_t = lambda k: jnp.asarray(k * dt, dtype)  # noqa: E731
+    step_t = lambda i: jnp.asarray(i * dt, dtype)  # noqa: E731  (time of step i)
+    grid_t = lambda k: step_t(k * se)  # noqa: E731  (time of output k)
 
-    def observe(m, k, y):
+    def observe(m, k, y, out=None):
         t = grid_t(k)
-        _, out = system.evaluate(t, y)
-        w = jnp.where((k == 0) | (k == N), dt / 2, dt).astype(dtype)  # trapezoid weights
+        if out is None:
+            _, out = system.evaluate(t, y)
+        w = jnp.where((k == 0) | (k == N), dt_out / 2, dt_out).astype(dtype)  # trapezoid weights
         return _metrics.update(m, t, out, w, t_f, opts.epsilon, opts.epsilon_s), out
 
     solver = _SOLVERS[opts.solver]()
 
     if not opts.adaptive:
+        h = jnp.asarray(dt, dtype)
 
-        @functools.partial(jax.checkpoint, prevent_cse=False)  # safe in scan; lets XLA share sin/cos, logs
-        def body(carry, k):
-            y, status, m = carry
-            t = grid_t(k)
-            k1, out = system.evaluate(t, y)  # one evaluation: outputs at t_k and RK stage 1
-            w = jnp.where(k == 0, dt / 2, dt).astype(dtype)
-            m = _metrics.update(m, t, out, w, t_f, opts.epsilon, opts.epsilon_s)
-            y1 = explicit_rk_step(solver, system.vector_field, t, y, jnp.asarray(dt, dtype), k1)
+        def advance(y, status, i, k1):
+            y1 = explicit_rk_step(solver, system.vector_field, step_t(i), y, h, k1)
             status = jnp.where(status == OK, _health(y1, opts.divergence_bound), status)
-            y1 = _tree_where(status == OK, y1, y)
-            return (y1, status, m), ((y, out) if dense else None)
+            return _tree_where(status == OK, y1, y), status
+
+        @functools.partial(jax.checkpoint, prevent_cse=False)  # safe inside scan
+        def body(carry, k):
+            y0_k, status, m = carry
+            k1, out = system.evaluate(grid_t(k), y0_k)  # one evaluation: outputs at t_k and RK stage 1
+            m, _ = observe(m, k, y0_k, out)
+            y, status = advance(y0_k, status, k * se, k1)
+            if se > 1:
+                sub = lambda j, c: advance(*c, k * se + j, system.vector_field(step_t(k * se + j), c[0]))  # noqa: E731
+                y, status = jax.lax.fori_loop(1, se, sub, (y, status))
+            return (y, status, m), ((y0_k, out) if dense else None)
 
         carry0 = (y0, jnp.asarray(OK), m0)
         (yN, status, m), stacked = jax.lax.scan(body, carry0, jnp.arange(N))
@@ -184,7 +209,7 @@ def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, den
         status = jnp.where(sol.result == diffrax.RESULTS.successful, _health(yN, opts.divergence_bound), SOLVER_FAILURE)
 
     m, out_N = observe(m, N, yN)
-    metrics = _metrics.finalize(m, opts.t1, dt)
+    metrics = _metrics.finalize(m, opts.t1, dt_out)
     if not dense:
         return metrics, status, None
     ys, outs = stacked

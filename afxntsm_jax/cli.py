@@ -16,6 +16,7 @@ COMMANDS = {
     "paper": "paper",
     "bounds": "bounds",
     "settling": "settling",
+    "tune": "tune",
 }
 
 

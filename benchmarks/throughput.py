@@ -99,16 +99,25 @@ def main(argv=None):
     sps = {}
     compile_s = {}
 
-    # --- agreement (float64): JAX vs NumPy on 16 members, JAX vs scipy on one --------------------
+    # --- agreement (float64): JAX vs NumPy (same RK4) on 16 members, JAX vs scipy on one ---------
+    # RK4 at dt = 1e-3 carries a truncation error of ~3e-6 in the RMS on this non-smooth loop
+    # (|e|^{η1−1}, sign s); against scipy (RK45, rtol 1e-10) the JAX run therefore uses dt/4 on the
+    # same output grid (save_every = 4), where it agrees to < 1e-6. Both gaps are reported.
     q0, dq0, t_f = workload(16)
     jr = jax_batch(q0, dq0, t_f, opts, jnp.float64)().metrics.rms
     nr = npcl.simulate_rk4(q0, dq0, t_f, t1=t1, dt=dt)
+    fine = afx.SimOptions(t1=t1, dt=dt / 4, save_every=4)
+    jr_fine = jax_batch(q0[:1], dq0[:1], t_f[:1], fine, jnp.float64)().metrics.rms[0]
     t = time.perf_counter()
     sr = scipy_single(q0[0], t_f[0], t1, dt)
     scipy_s = time.perf_counter() - t
-    agree = {"jax_vs_numpy": float(np.max(np.abs(jr / nr - 1))), "jax_vs_scipy": float(np.max(np.abs(jr[0] / sr - 1)))}
+    agree = {
+        "jax_vs_numpy": float(np.max(np.abs(jr / nr - 1))),
+        "jax_vs_scipy": float(np.max(np.abs(jr_fine / sr - 1))),
+        "rk4_dt1e-3_truncation_vs_scipy": float(np.max(np.abs(jr[0] / sr - 1))),
+    }
     log(f"RMS agreement (max relative): {agree}")
-    if max(agree.values()) > 1e-6:
+    if max(agree["jax_vs_numpy"], agree["jax_vs_scipy"]) > 1e-6:
         raise SystemExit(f"implementations disagree on the RMS: {agree}")
     res["rms_agreement"] = agree
     sps["scipy_single"] = N / scipy_s

@@ -351,12 +351,12 @@ def run_study(out_dir, cfg: StudyConfig = StudyConfig(), gains: dict | None = No
                "times": ["none" if not np.isfinite(t) else t for t in cfg.fault_times]},
         magnitudes=cfg.magnitudes().tolist(), n_directions=len(cfg.directions),
     )
+    halved = {}
     if check_dt:
         half = dataclasses.replace(cfg, dt_scale=cfg.dt_scale / 2)
-        summary["dt_check"] = {
-            name: _dt_change(r, run_sweep(c, half, progress=progress))
-            for name, r, c in (("fxntsm", fx, fx_ctrl), ("ntsm", nt, nt_ctrl))
-        }
+        halved = {"fxntsm": run_sweep(fx_ctrl, half, progress=progress),
+                  "ntsm": run_sweep(nt_ctrl, half, progress=progress)}
+        summary["dt_check"] = {"fxntsm": _dt_change(fx, halved["fxntsm"]), "ntsm": _dt_change(nt, halved["ntsm"])}
     traces = [("no fault", math.inf, margin_traces(fx_ctrl, cfg, math.inf))]
     t_fault = max((t for t in cfg.fault_times if np.isfinite(t)), default=None)
     if t_fault is not None:
@@ -367,7 +367,9 @@ def run_study(out_dir, cfg: StudyConfig = StudyConfig(), gains: dict | None = No
               ("json", "settling.json"), ("npz", "settling.npz"))}
     plot_settling(fx, nt, bounds, fx_ctrl, cfg, files["settling_png"])
     plot_margin(traces, cfg, files["margin_png"])
-    np.savez(files["npz"], **{f"fxntsm_{k}": v for k, v in fx.items()}, **{f"ntsm_{k}": v for k, v in nt.items()})
+    arrays = {f"{name}_{k}": v for name, r in (("fxntsm", fx), ("ntsm", nt)) for k, v in r.items()}
+    arrays.update({f"half_dt_{name}_{k}": v for name, r in halved.items() for k, v in r.items()})
+    np.savez(files["npz"], **arrays)
     summary["files"] = files
     summary["wall_s"] = time.time() - t_start
     from afxntsm_jax.commands._common import to_jsonable

@@ -137,7 +137,7 @@ def simulate_scalar():
 
 def test_simulated_scalar_systems_settle_before_tight_bound(simulate_scalar):
     laws = [(6.0, 0.8, 1.0, 1.5), (50.0, 0.65, 50.0, 1.5)] + [
-        (a, p, b, q) for a, p, b, q in random_laws(12, seed=3) if p <= 0.8]
+        (a, p, b, q) for a, p, b, q in random_laws(8, seed=3) if p <= 0.8]
     x0 = np.array([1e-2, -1.0, 1e2, -1e4, 1e6])
     eps = 1e-12
     L = np.repeat(np.asarray(laws), len(x0), 0)

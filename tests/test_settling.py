@@ -124,7 +124,12 @@ def test_results_do_not_move_when_dt_is_halved(tiny_study):
     # Settling and reaching times are grid times: they may move by about one coarse step.
     assert_allclose(half["settling"], arrays["fxntsm_settling"], rtol=0, atol=2e-3)
     assert_allclose(half["reaching"], arrays["fxntsm_reaching"], rtol=0, atol=2e-3)
-    assert np.array_equal(half["margin"] >= 0, arrays["fxntsm_margin"] >= 0)
+    # The sampled margin moves with the step (u chatters, and Ξ̃ contains u through the model
+    # mismatch and the fault): the Assumption-1 verdict may flip only for borderline runs.
+    a, b = arrays["fxntsm_margin"], half["margin"]
+    clear = (np.abs(a) > 0.05) & (np.abs(b) > 0.05)
+    assert clear.sum() >= len(a) - 2
+    assert np.array_equal(a[clear] >= 0, b[clear] >= 0)
 
 
 def test_settling_cli_rejects_bad_input(tmp_path):

@@ -195,3 +195,54 @@ def test_bad_options_and_states_rejected():
         afx.make_controller("pid")
     with pytest.raises(ValueError, match="fault_joint"):
         afx.gain_fault(joint=2, gain=0.7, t_f=2.0)
+
+
+# -- integrator ----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("solver", ["rk4", "tsit5", "heun"])
+def test_fused_rk_step_equals_diffrax_diffeqsolve(solver):
+    """The unrolled explicit-RK step equals diffrax.diffeqsolve with the same tableau, constant step."""
+    import diffrax
+
+    sys, opts = afx.paper_system(2), afx.SimOptions(t1=0.5, solver=solver)
+    ours = afx.simulate(sys, Q0, DQ0, opts).trajectory
+    y0 = sys.initial_state(Q0, DQ0)
+    ts = jnp.linspace(0.0, 0.5, 501)
+    ref = diffrax.diffeqsolve(diffrax.ODETerm(sys.vector_field), afx._simulate._SOLVERS[solver](), 0.0, 0.5, 1e-3, y0,
+                              saveat=diffrax.SaveAt(ts=ts), stepsize_controller=diffrax.ConstantStepSize())
+    assert_allclose(ours.q, ref.ys[0], rtol=0, atol=1e-12)
+    assert_allclose(ours.outputs.xi_hat, ref.ys[2], rtol=0, atol=1e-12)
+
+
+def test_rk4_is_fourth_order_on_a_smooth_loop():
+    """Computed-torque PD, no fault: a smooth closed loop, so RK4's error must fall as dt⁴.
+    Slope of log error vs log dt over dt = 1e-2 … 2.5e-3 (same output grid via save_every): 4 ± 0.3."""
+    sys = afx.paper_system(1, afx.make_controller("ctc"))
+    grid = 0.02
+    finals = {}
+    for se in (2, 4, 8, 64):
+        opts = afx.SimOptions(t1=1.0, dt=grid / se, save_every=se)
+        finals[se] = afx.simulate(sys, Q0, DQ0, opts).trajectory.q
+    errs = [np.max(np.abs(finals[se] - finals[64])) for se in (2, 4, 8)]
+    slope = np.polyfit(np.log([grid / 2, grid / 4, grid / 8]), np.log(errs), 1)[0]
+    assert abs(slope - 4) < 0.3, (slope, errs)
+
+
+def test_independent_numpy_reference_agrees():
+    """benchmarks/numpy_closed_loop.py re-implements Case 2 in plain NumPy (no shared code)."""
+    from benchmarks.numpy_closed_loop import simulate_rk4
+
+    q0 = np.asarray(Q0) + np.array([[0.0, 0.0], [0.3, -0.2], [-0.4, 0.1]])
+    t_f = np.array([0.3, 0.6, 2.0])
+    sysB = eqx.tree_at(lambda s: s.fault.t_f, afx.broadcast_system(afx.paper_system(2), 3), jnp.asarray(t_f))
+    ours = afx.simulate_batch(sysB, jnp.asarray(q0), jnp.zeros((3, 2)), afx.SimOptions(t1=1.0), system_axis=0)
+    ref = simulate_rk4(q0, np.zeros((3, 2)), t_f, t1=1.0)
+    assert_allclose(ours.metrics.rms, ref, rtol=1e-12, atol=0)
+
+
+def test_save_every_keeps_the_output_grid():
+    a = afx.simulate(afx.paper_system(2), Q0, DQ0, afx.SimOptions(t1=0.5, dt=5e-4, save_every=2))
+    assert a.trajectory.t.shape == (501,)
+    assert_allclose(a.trajectory.t[1], 1e-3, rtol=1e-12, atol=0)
+    with pytest.raises(ValueError, match="save_every"):
+        afx.SimOptions(t1=0.5, dt=1e-3, save_every=3)

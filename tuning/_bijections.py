@@ -31,8 +31,10 @@ def _softplus_inv(y):
 
 
 def _float(x):
+    """x as a floating array with a strong (not weak) dtype, so jit sees one signature."""
     x = jnp.asarray(x)
-    return x if jnp.issubdtype(x.dtype, jnp.floating) else x.astype(float)
+    dtype = x.dtype if jnp.issubdtype(x.dtype, jnp.floating) else jax.dtypes.canonicalize_dtype(float)
+    return jnp.asarray(x, dtype=dtype)
 
 
 @dataclasses.dataclass(frozen=True)

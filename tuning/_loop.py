@@ -1,7 +1,8 @@
 """The outer tuning loop: I/O only — progress, atomic checkpoints, exact resume, history, plots, evaluation.
 
-Training: Case-2 closed loop (fault F = (0, 0.7 u2), abrupt), one fixed batch of
-B scenarios (initial states spread around the paper's q(0), fault times spread)
+Training: Case-2 closed loop (fault F = (0, 0.7 u2), abrupt), a pool of
+scenarios (initial states spread around the paper's q(0), fault times spread),
+a fresh minibatch of B of them at every step (drawn from the seed and the step),
 at a cheaper setting (default T = 4 s, dt = 2e-3 s), φ annealed. Evaluation:
 the exact law (φ = 0) on a held-out batch drawn with another key, at the paper
 setting (T = 10 s, dt = 1e-3 s), for the starting gains, the tuned gains and the
@@ -31,7 +32,7 @@ import afxntsm_jax as afx
 
 from ._baseline import nelder_mead
 from ._bijections import TUNED, GainSpace
-from ._objective import Objective, Weights, calibrate, make_objective, make_scenarios
+from ._objective import Scenarios, Weights, calibrate, make_objective, make_scenarios, minibatch
 from ._tuner import Tuner, default_optimizer
 
 CHECKPOINT = "checkpoint.npz"
@@ -44,6 +45,7 @@ class TuneConfig:
     controller: str = "afxntsm"
     steps: int = 150
     batch: int = 16
+    pool: int = 64
     seed: int = 0
     learning_rate: float = 0.05
     max_grad_norm: float = 1.0
@@ -66,9 +68,11 @@ class TuneConfig:
     def __post_init__(self):
         if self.controller not in TUNED:
             raise ValueError(f"--controller must be one of {', '.join(TUNED)}, got {self.controller!r}")
-        for name in ("steps", "batch", "checkpoint_every", "heldout_batch"):
+        for name in ("steps", "batch", "pool", "checkpoint_every", "heldout_batch"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.batch > self.pool:
+            raise ValueError(f"batch must be <= pool = {self.pool}, got {self.batch}")
         if not 0 <= self.t_f_min <= self.t_f_max:
             raise ValueError(f"need 0 <= t_f_min <= t_f_max, got {self.t_f_min}, {self.t_f_max}")
 
@@ -92,22 +96,32 @@ class Setup:
         self.initial_gains = {k: v for k, v in afx.gains(controller).items() if k in TUNED[cfg.controller]}
         self.space = GainSpace.from_gains(self.initial_gains, TUNED[cfg.controller])
         self.x0 = self.space.to_params(self.initial_gains)
-        key = jax.random.PRNGKey(cfg.seed)
+        self.key = jax.random.PRNGKey(cfg.seed)
         spread = dict(q0_spread=cfg.q0_spread, dq0_spread=cfg.dq0_spread, t_f_range=(cfg.t_f_min, cfg.t_f_max))
-        self.train_batch = make_scenarios(jax.random.fold_in(key, 0), cfg.batch, **spread)
-        self.heldout_batch = make_scenarios(jax.random.fold_in(key, 1), cfg.heldout_batch, **spread)
+        pool = make_scenarios(jax.random.fold_in(self.key, 0), cfg.pool, **spread)
+        heldout = make_scenarios(jax.random.fold_in(self.key, 1), cfg.heldout_batch, **spread)
         train_opts = afx.SimOptions(t1=cfg.train_t1, dt=cfg.train_dt, divergence_bound=cfg.divergence_bound)
-        self.objective = calibrate(
-            make_objective(self.system, self.space, train_opts, cfg.weights, cfg.outlier_factor),
-            self.x0, self.train_batch)
+        self.objective = make_objective(self.system, self.space, train_opts, cfg.weights, cfg.outlier_factor)
+        self.pool = calibrate(self.objective, self.x0, pool)
+        #: The fixed batch of the derivative-free baseline (and of the reported training loss).
+        self.train_batch = self.pool.take(jnp.arange(cfg.batch))
+        self.heldout_raw = heldout
         self.tuner = Tuner(self.objective, default_optimizer(cfg.learning_rate, cfg.max_grad_norm),
                            cfg.steps, cfg.phi0, cfg.phi1)
 
-    def heldout_objective(self) -> Objective:
+    def heldout(self):
+        """(objective, calibrated batch) of the held-out evaluation."""
         opts = afx.SimOptions(t1=self.cfg.heldout_t1, dt=self.cfg.heldout_dt,
                               divergence_bound=self.cfg.divergence_bound)
         obj = make_objective(self.system, self.space, opts, self.cfg.weights, self.cfg.outlier_factor)
-        return calibrate(obj, self.x0, self.heldout_batch)
+        return obj, calibrate(obj, self.x0, self.heldout_raw)
+
+    def batch(self, k) -> Scenarios:
+        """The minibatch of step k (a pure function of the seed and k)."""
+        return _minibatch(self.pool, jax.random.fold_in(jax.random.fold_in(self.key, 2), k), self.cfg.batch)
+
+
+_minibatch = jax.jit(minibatch, static_argnums=2)
 
 
 @eqx.filter_jit
@@ -171,7 +185,7 @@ def _row(k, params, metrics, space):
     row = dict(step=k, loss=float(metrics["loss"]), rms_ratio=terms[0], energy_ratio=terms[1],
                peak_torque_ratio=terms[2], chattering_ratio=terms[3],
                fail_fraction=float(metrics["fail_fraction"]), grad_kept=float(metrics["grad_kept"]),
-               grad_norm=float(metrics["grad_norm"]), phi=float(metrics["phi"]))
+               skipped=int(metrics["skipped"]), grad_norm=float(metrics["grad_norm"]), phi=float(metrics["phi"]))
     row.update({k: float(v) for k, v in space.to_gains(params).items()})
     return row
 
@@ -192,11 +206,12 @@ def train(setup: Setup, out_dir, *, resume=False, progress=True):
 
     bar = tqdm(total=cfg.steps, initial=start, desc="tuning", unit="step", file=sys.stderr, disable=not progress)
     for k in range(start, cfg.steps):
-        new_params, state, metrics = setup.tuner.step(params, state, setup.train_batch)
+        new_params, state, metrics = setup.tuner.step(params, state, setup.batch(k))
         history.append(_row(k, params, metrics, setup.space))
         params = new_params
         bar.update(1)
-        bar.set_postfix(loss=f"{history[-1]['loss']:.4f}", kept=f"{history[-1]['grad_kept']:.2f}")
+        bar.set_postfix(loss=f"{history[-1]['loss']:.4f}", kept=f"{history[-1]['grad_kept']:.2f}",
+                        skipped=sum(r["skipped"] for r in history))
         if (k + 1) % cfg.checkpoint_every == 0 or k + 1 == cfg.steps:
             save_checkpoint(out_dir, cfg, params, state, history)
             write_history(out_dir, history)
@@ -219,7 +234,7 @@ def _summary(objective, params, batch):
 
 
 def derivative_free(setup: Setup, budget_trajectories: int):
-    """Nelder–Mead on J (exact law, φ = 0) over the training batch, ⌊budget / B⌋ evaluations."""
+    """Nelder–Mead on J (exact law, φ = 0) over a fixed batch of B pool scenarios, ⌊budget / B⌋ evaluations."""
     names = setup.space.names
     obj, batch = setup.objective, setup.train_batch
     to_params = lambda v: {k: jnp.asarray(v[i]) for i, k in enumerate(names)}  # noqa: E731
@@ -281,6 +296,9 @@ def plot_gains(history, final_gains, initial_gains, path):
 def tune(cfg: TuneConfig, out_dir, *, resume=False, progress=True, evaluate=True) -> dict:
     """Trains, then (``evaluate``) runs the baseline and the held-out evaluation; writes plots and result.json."""
     t_start = time.time()
+    ckpt = os.path.join(out_dir, CHECKPOINT)
+    if os.path.exists(ckpt) and not resume:
+        raise FileExistsError(f"{ckpt} exists: pass --resume, or choose another --out")
     setup = Setup(cfg)
     x, history = train(setup, out_dir, resume=resume, progress=progress)
     n_sim = cfg.steps * cfg.batch
@@ -304,8 +322,8 @@ def tune(cfg: TuneConfig, out_dir, *, resume=False, progress=True, evaluate=True
         if progress:
             print(f"held-out evaluation ({cfg.heldout_batch} scenarios, exact law, "
                   f"T = {cfg.heldout_t1:g} s, dt = {cfg.heldout_dt:g} s)...", file=sys.stderr)
-        ho = setup.heldout_objective()
-        result["heldout"] = {name: _summary(ho, p, setup.heldout_batch)
+        ho, ho_batch = setup.heldout()
+        result["heldout"] = {name: _summary(ho, p, ho_batch)
                              for name, p in (("initial", setup.x0), ("tuned", x), ("derivative_free", x_df))}
     plot_loss(history, os.path.join(out_dir, "loss.png"), batch=cfg.batch, df_history=df_history,
               final_exact=result["train_loss"][1])

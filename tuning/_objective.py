@@ -3,18 +3,20 @@
 For gains g(x) (`GainSpace`) and a batch of B scenarios (initial states and
 fault times),
 
-    J(x) = (1/B) Σ_b [ok_b r̄_b / r_ref + (1 − ok_b) w_fail]
+    J(x) = (1/B) Σ_b [ok_b r̄_b / r̄_b⁰ + (1 − ok_b) w_fail]
            + Σ_{k ∈ E, U, C} w_k max(X_k / β_k − 1, 0)²,
-    X_k  = (1/B) Σ_b [ok_b m_{k,b} + (1 − ok_b) m_{k,ref}] / m_{k,ref},
+    X_k  = (1/B) Σ_b [ok_b m_{k,b} / m_{k,b}⁰ + (1 − ok_b)],
 
 with r̄ the per-joint RMS of e averaged over the joints (the paper's metric),
 and the penalised metrics m_E = E = ∫‖u‖² dt, m_U = Ū the peak |u_i|
 averaged over the joints, m_C = C̄ the chattering index (total variation of
-u_i per second) averaged over the joints (SPEC §5). The references (r_ref,
-m_{k,ref}) are the batch means at the starting gains (`calibrate`), so the
-X_k are ratios to the starting gains and the budgets β_k (default 1) say
-"no more energy / peak torque / chattering than the starting gains". Above its
-budget a penalty grows quadratically, so the gains cannot grow without bound.
+u_i per second) averaged over the joints (SPEC §5). The superscript 0 marks a
+scenario's own value at the starting gains (`calibrate` stores them in the
+batch as ``ref``), so every term is a ratio to the starting gains on the same
+scenario (low variance across scenarios), J = 1 at the start, and the budgets
+β_k (default 1) say "no more energy / peak torque / chattering than the
+starting gains". Above its budget a penalty grows quadratically, so the gains
+cannot grow without bound.
 
 A member whose rollout fails (RK4 unstable at large gains: status ≠ ok) costs
 the constant w_fail and contributes *no* gradient: `Objective.value_and_grad`
@@ -43,11 +45,17 @@ TERMS = ("rms", "energy", "peak_torque", "chattering")
 
 
 class Scenarios(NamedTuple):
-    """A batch of B scenarios: initial states (B, n), rad and rad/s, and fault times t_f (B,), s."""
+    """A batch of B scenarios: initial states (B, n), rad and rad/s, fault times t_f (B,), s, and
+    ``ref`` (B, 4), each member's raw terms (`TERMS`) at the starting gains (ones until `calibrate`)."""
 
     q0: jnp.ndarray
     dq0: jnp.ndarray
     t_f: jnp.ndarray
+    ref: jnp.ndarray
+
+    def take(self, idx) -> "Scenarios":
+        """The members ``idx`` (an index array)."""
+        return jax.tree_util.tree_map(lambda x: x[idx], self)
 
 
 def make_scenarios(key, batch: int, *, q0=afx.PAPER_Q0, q0_spread: float = 0.25, dq0_spread: float = 0.1,
@@ -62,7 +70,15 @@ def make_scenarios(key, batch: int, *, q0=afx.PAPER_Q0, q0_spread: float = 0.25,
     q = jnp.asarray(q0, dtype) + q0_spread * jax.random.uniform(k1, (batch, n), dtype, -1, 1)
     dq = dq0_spread * jax.random.uniform(k2, (batch, n), dtype, -1, 1)
     t_f = jax.random.uniform(k3, (batch,), dtype, t_f_range[0], t_f_range[1])
-    return Scenarios(q, dq, t_f)
+    return Scenarios(q, dq, t_f, jnp.ones((batch, len(TERMS)), dtype))
+
+
+def minibatch(pool: Scenarios, key, size: int) -> Scenarios:
+    """``size`` distinct members of ``pool`` drawn by ``key`` (pure: a key gives one batch)."""
+    n = pool.t_f.shape[0]
+    if not 1 <= size <= n:
+        raise ValueError(f"batch must be in 1..{n} (the pool size), got {size}")
+    return pool.take(jax.random.permutation(key, n)[:size])
 
 
 class Weights(NamedTuple):
@@ -112,11 +128,11 @@ def _terms_and_status(gains, system, q0, dq0, t_f, phi, opts):
     return member_terms(metrics), status
 
 
-def _aggregate(raw, status, scales, weights: Weights):
-    """J from the raw terms (B, 4) and status (B,) of a batch (module docstring)."""
+def _aggregate(raw, status, ref, weights: Weights):
+    """J from the raw terms (B, 4), status (B,) and references (B, 4) of a batch (module docstring)."""
     ok = status == OK
     okf = ok.astype(raw.dtype)
-    ratios = jnp.where(ok[:, None], raw / scales, 1.0)  # failed members: neutral ratio 1
+    ratios = jnp.where(ok[:, None], raw / ref, 1.0)  # failed members: neutral ratio 1
     rms_cost = jnp.mean(jnp.where(ok, ratios[:, 0], weights.failure))
     X = jnp.mean(ratios[:, 1:], axis=0)
     excess = jnp.maximum(X / weights.budgets() - 1, 0)
@@ -136,8 +152,7 @@ class Objective(eqx.Module):
 
     ``system`` is the base closed loop (plant, fault profile and gain, disturbance;
     its controller supplies every gain that is not tuned); ``opts`` the
-    simulation setting; ``scales`` the references (r_ref, E_ref, U_ref, C_ref);
-    ``outlier_factor`` κ and ``max_member_grad`` G_max the robust-gradient
+    simulation setting; ``outlier_factor`` κ and ``max_member_grad`` G_max the robust-gradient
     thresholds (`value_and_grad`).
     """
 
@@ -145,7 +160,6 @@ class Objective(eqx.Module):
     space: GainSpace = eqx.field(static=True)
     opts: afx.SimOptions = eqx.field(static=True)
     weights: Weights = eqx.field(static=True)
-    scales: jnp.ndarray
     outlier_factor: float = eqx.field(static=True, default=10.0)
     max_member_grad: float = eqx.field(static=True, default=float("inf"))
 
@@ -158,18 +172,17 @@ class Objective(eqx.Module):
         return jax.vmap(lambda *m: self._member(params, *m, phi))(batch.q0, batch.dq0, batch.t_f)
 
     def __call__(self, params, batch: Scenarios, phi=0.0):
-        """J and aux = {terms: (r̄/r_ref over ok members, X_E, X_U, X_C), fail_fraction}."""
+        """J and aux = {terms: (mean r̄/r̄⁰ over ok members, X_E, X_U, X_C), fail_fraction}."""
         raw, status = self.terms(params, batch, phi)
-        return _aggregate(raw, status, self.scales, self.weights)
+        return _aggregate(raw, status, batch.ref, self.weights)
 
     def value_and_grad(self, params, batch: Scenarios, phi=0.0):
         """((J, aux), ∇_x J) with a per-member gradient that is robust by construction.
 
         ∇J = Σ_b (∂J/∂raw_b)·(∂raw_b/∂x) is formed member by member, g_b. A
         member's contribution is kept only if the member is ok, g_b is finite,
-        ‖g_b‖ ≤ κ · median_b ‖g_b‖ (over the ok members) and B ‖g_b‖ ≤ G_max
-        (``max_member_grad``: the member's own cost j_b ~ 1 cannot truly change
-        by more than G_max per unit of x, x being log-like); the kept sum is
+        ‖g_b‖ ≤ κ · median_b ‖g_b‖ (over the ok members) and, optionally,
+        B ‖g_b‖ ≤ G_max (``max_member_grad``, default ∞ = off); the kept sum is
         rescaled by n_ok / n_kept. Failed members carry no gradient
         (their cost is the constant w_fail). The outlier rule exists because the
         discrete-time law has rare, huge derivative spikes: Π(e) = η1 |e|^{η1−1}
@@ -183,7 +196,7 @@ class Objective(eqx.Module):
             return raw, status, vjp_fn
 
         raw, status, vjps = jax.vmap(one)(batch.q0, batch.dq0, batch.t_f)
-        (loss, aux), ct = jax.value_and_grad(_aggregate, has_aux=True)(raw, status, self.scales, self.weights)
+        (loss, aux), ct = jax.value_and_grad(_aggregate, has_aux=True)(raw, status, batch.ref, self.weights)
         per = jax.vmap(lambda v, c: v(c)[0])(vjps, ct)  # {name: (B,)}
         stacked = jnp.stack(jax.tree_util.tree_leaves(per), axis=-1)  # (B, P)
         ok = status == OK
@@ -208,30 +221,29 @@ class Objective(eqx.Module):
 
 def make_objective(system, space: GainSpace, opts: afx.SimOptions, weights: Weights = Weights(),
                    outlier_factor: float = 10.0, max_member_grad: float = float("inf")) -> Objective:
-    """An uncalibrated objective (unit scales); see `calibrate`."""
+    """The objective; batches must be `calibrate`d before use."""
     if not outlier_factor >= 1:
         raise ValueError(f"outlier_factor must be >= 1, got {outlier_factor}")
     if not max_member_grad > 0:
         raise ValueError(f"max_member_grad must be > 0, got {max_member_grad}")
-    return Objective(system, space, opts, weights, jnp.ones(len(TERMS)), outlier_factor, max_member_grad)
+    return Objective(system, space, opts, weights, outlier_factor, max_member_grad)
 
 
 @eqx.filter_jit
-def _mean_terms(objective, params, batch, phi):
-    raw, status = objective.terms(params, batch, phi)
-    ok = status == OK
-    return jnp.sum(jnp.where(ok[:, None], raw, 0.0), 0) / jnp.maximum(jnp.sum(ok), 1), jnp.all(ok)
+def _raw_terms(objective, params, batch, phi):
+    return objective.terms(params, batch, phi)
 
 
-def calibrate(objective: Objective, params, batch: Scenarios, phi=0.0) -> Objective:
-    """Sets the references to the batch means of the raw terms at ``params`` (the starting gains).
+def calibrate(objective: Objective, params, batch: Scenarios, phi=0.0) -> Scenarios:
+    """``batch`` with ``ref`` = every member's raw terms at ``params`` (the starting gains).
 
     Raises ValueError if a member fails there or a reference is not positive.
     """
-    mean, all_ok = _mean_terms(objective, params, batch, phi)
-    if not bool(all_ok):
-        raise ValueError("the starting gains fail (status != ok) on the calibration batch")
-    for name, v in zip(TERMS, mean.tolist()):
-        if not v > 0:
-            raise ValueError(f"reference {name} must be > 0 at the starting gains, got {v}")
-    return eqx.tree_at(lambda o: o.scales, objective, mean)
+    raw, status = _raw_terms(objective, params, batch, phi)
+    if not bool(jnp.all(status == OK)):
+        raise ValueError(f"the starting gains fail (status != ok) on {int(jnp.sum(status != OK))} calibration scenarios")
+    bad = ~(raw > 0)
+    if bool(jnp.any(bad)):
+        name = TERMS[int(jnp.argmax(jnp.any(bad, axis=0)))]
+        raise ValueError(f"reference {name} must be > 0 at the starting gains on every scenario")
+    return batch._replace(ref=raw)

@@ -38,6 +38,7 @@ class Tuner(eqx.Module):
     n_steps: int = eqx.field(static=True)
     phi0: float = eqx.field(static=True, default=0.0)
     phi1: float = eqx.field(static=True, default=0.0)
+    min_kept: float = eqx.field(static=True, default=0.5)
 
     def __check_init__(self):
         if self.n_steps < 1:
@@ -62,12 +63,18 @@ class Tuner(eqx.Module):
         """One optimiser step on J (with φ_k): returns (params, state, metrics).
 
         ``metrics``: loss J(x_k) before the step, the normalised terms, the fractions
-        of failed members and of kept member gradients, φ_k and the global
-        gradient norm (before clipping).
+        of failed members and of kept member gradients, whether the step was
+        skipped, φ_k and the global gradient norm (before clipping).
         """
         phi = self.phi(state.step)
         (loss, aux), grads = self.objective.value_and_grad(params, batch, phi)
-        updates, opt_state = self.optimizer.update(grads, state.opt_state, params)
-        params = optax.apply_updates(params, updates)
-        metrics = dict(loss=loss, phi=phi, grad_norm=optax.global_norm(grads), **aux)
+        grad_norm = optax.global_norm(grads)
+        skip = (aux["grad_kept"] < self.min_kept) | ~jnp.isfinite(grad_norm)
+        safe_grads = jax.tree_util.tree_map(lambda g: jnp.where(skip, jnp.zeros_like(g), g), grads)
+        updates, opt_state = self.optimizer.update(safe_grads, state.opt_state, params)
+        new_params = optax.apply_updates(params, updates)
+        keep_old = lambda new, old: jnp.where(skip, old, new)  # noqa: E731
+        params = jax.tree_util.tree_map(keep_old, new_params, params)
+        opt_state = jax.tree_util.tree_map(keep_old, opt_state, state.opt_state)
+        metrics = dict(loss=loss, phi=phi, grad_norm=grad_norm, skipped=skip, **aux)
         return params, TunerState(state.step + 1, opt_state), metrics

@@ -67,7 +67,7 @@ def add_parser(sub):
 
 
 def run(args):
-    from experiments.settling import StudyConfig, run_study
+    from experiments.settling import StudyConfig, controllers, run_study
 
     if args.chunk_size < 1:
         raise ValueError(f"--chunk-size must be >= 1, got {args.chunk_size}")
@@ -78,6 +78,7 @@ def run(args):
         epsilon=args.epsilon, epsilon_s=args.epsilon_s, chunk_size=args.chunk_size,
     )
     gains = parse_sets(args.gains)
+    controllers(gains)  # validates the gains before any work
     print(f"settling study: {len(cfg.magnitudes())} magnitudes x {len(cfg.directions)} directions x "
           f"{len(cfg.fault_times)} fault times per controller, horizon {cfg.t1:g} s ...", file=sys.stderr)
     summary = run_study(args.out, cfg, gains, check_dt=args.check_dt, progress=not args.json)

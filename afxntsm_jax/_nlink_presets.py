@@ -1,0 +1,113 @@
+"""Default n-joint scenario: reference, initial state and closed loop for `NLinkArm` (§6 generalised).
+
+For n = 2 everything here is the paper's Case 2 (§6), built on the autodiff arm:
+
+- reference: per joint q_d,i(t) = a_i + b_i e^{−t} + c_i e^{−4t}; joint 1 is the
+  paper's joint 1, (1.45, −1.4, 0.6); joints i ≥ 2 follow the paper's joint 2,
+  (1.25, 1, −0.5), with the sign (−1)^i (joints 2, 4, … as printed, joints 3,
+  5, … mirrored), so that the arm zig-zags instead of curling up;
+- q(0) = (1, 1.5, −1.5, 1.5, …) rad (the same alternation), q̇(0) = 0: every
+  joint starts with the initial error of the paper's joint 1 or 2 (±0.35 or
+  ∓0.25 rad);
+- true arm: `nlink_plant` (link 1 the paper's link 1, links 2…n its link 2);
+  nominal arm: masses / 1.25 (the §6 ratio); T_d,i(t) = 1 − e^{−t} N·m on
+  every joint;
+- controller: AFxNTSM with the paper's gains (§6; every gain is a scalar
+  shared by the joints, so none depends on n); fault: F_2 = 0.7 u_2 from
+  t_f = 2 s, abrupt (the Case-2 fault).
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._closed_loop import ClosedLoop
+from ._faults import gain_fault
+from ._nlink import PAPER_MASS_RATIO, default_links, nlink_plant
+from ._presets import PAPER_DQ0, PAPER_Q0, make_controller
+from ._reference import Disturbance
+
+
+class ExponentialReference(eqx.Module):
+    """q_d,i(t) = a_i + b_i e^{−t} + c_i e^{−4t} rad, per joint (the form of the §6 q_d).
+
+    ``a``, ``b``, ``c``: (n,) arrays (gradients and vmap reach them).
+    """
+
+    a: jnp.ndarray = eqx.field(converter=jnp.asarray)
+    b: jnp.ndarray = eqx.field(converter=jnp.asarray)
+    c: jnp.ndarray = eqx.field(converter=jnp.asarray)
+
+    def __check_init__(self):
+        if not (jnp.ndim(self.a) == 1 and jnp.shape(self.b) == jnp.shape(self.a) == jnp.shape(self.c)):
+            raise ValueError(f"reference coefficients a, b, c must all be (n,), got shapes "
+                             f"{jnp.shape(self.a)}, {jnp.shape(self.b)}, {jnp.shape(self.c)}")
+
+    @property
+    def n(self) -> int:
+        return jnp.shape(self.a)[-1]
+
+    def q_d(self, t):
+        return self.a + self.b * jnp.exp(-t) + self.c * jnp.exp(-4 * t)
+
+    def __call__(self, t):
+        """(q_d, q̇_d, q̈_d) at t, each (n,), the derivatives by forward-mode autodiff (jvp)."""
+        one = jnp.ones_like(t)
+
+        def qd_and_dqd(t):
+            return jax.jvp(self.q_d, (t,), (one,))
+
+        (qd, dqd), (_, ddqd) = jax.jvp(qd_and_dqd, (t,), (one,))
+        return qd, dqd, ddqd
+
+
+def _signs(n):
+    """(1, 1, −1, 1, −1, …): joint 1 and 2 as printed, then alternating."""
+    return np.array([1.0] + [(-1.0) ** i for i in range(2, n + 1)])
+
+
+def nlink_reference(n: int) -> ExponentialReference:
+    """The default n-joint q_d (module docstring); n = 2 is the §6 q_d."""
+    default_links(n)  # validates n
+    s = _signs(n)
+    coef = np.array([(1.45, -1.4, 0.6)] + [(1.25, 1.0, -0.5)] * (n - 1)) * s[:, None]
+    return ExponentialReference(*(jnp.asarray(coef[:, k]) for k in range(3)))
+
+
+def nlink_q0(n: int) -> tuple:
+    """Default q(0) = (1, 1.5, −1.5, 1.5, …) rad; n = 2 is the §6 q(0)."""
+    default_links(n)
+    return tuple(float(x) for x in np.r_[PAPER_Q0[0], np.full(n - 1, PAPER_Q0[1])] * _signs(n))
+
+
+def nlink_dq0(n: int) -> tuple:
+    """Default q̇(0) = 0 rad/s."""
+    default_links(n)
+    return (PAPER_DQ0[0],) * n
+
+
+def nlink_system(n: int, controller=None, fault=None, *, mass_ratio=PAPER_MASS_RATIO, reference=None,
+                 disturbance=None, g: float = 9.8, **links) -> ClosedLoop:
+    """The default n-link closed loop (module docstring).
+
+    ``controller`` (default AFxNTSM, paper gains), ``fault`` (default F_2 = 0.7 u_2
+    from 2 s), ``reference`` (default `nlink_reference`), ``disturbance``
+    (amplitudes (n,), default 1 N·m per joint) override the defaults; ``links``
+    (m, l, r, J, length n; ``m`` the true masses) override the arm (`nlink_plant`).
+    """
+    plant = nlink_plant(n, mass_ratio=mass_ratio, g=g, **links)
+    nominal = nlink_plant(n, nominal=True, mass_ratio=mass_ratio, g=g, **links)
+    if controller is None:
+        controller = make_controller("afxntsm")
+    if fault is None:
+        fault = gain_fault(joint=1, gain=0.7, t_f=2.0, n=n)
+    if reference is None:
+        reference = nlink_reference(n)
+    amp = jnp.ones(n) if disturbance is None else jnp.asarray(disturbance, float)
+    for name, got in (("fault", jnp.shape(fault.gain)), ("reference", (reference(jnp.zeros(()))[0].shape)),
+                      ("disturbance", jnp.shape(amp))):
+        if got != (n,):
+            raise ValueError(f"{name} must be for {n} joints, got shape {got}")
+    return ClosedLoop(plant=plant, nominal=nominal, controller=controller, fault=fault,
+                      disturbance=Disturbance(amp), reference=reference)

@@ -1,0 +1,59 @@
+"""`afxntsm tune`: gradient-based gain tuning (the `tuning` package), held-out comparison as JSON."""
+
+import sys
+
+from ._common import print_json
+
+
+def add_parser(sub):
+    p = sub.add_parser(
+        "tune", help="tune controller gains by gradient through the simulator",
+        description="Tune the gains by adam through the simulator over a batch of Case-2 scenarios, then "
+        "compare the paper gains, the tuned gains and a Nelder-Mead baseline (same number of simulated "
+        "trajectories) on held-out scenarios with the exact law.")
+    p.add_argument("--steps", type=int, default=150, help="optimiser steps (default 150)")
+    p.add_argument("--batch", type=int, default=16, help="training scenarios B (default 16)")
+    p.add_argument("--pool", type=int, default=64, help="training scenario pool; B are drawn per step (default 64)")
+    p.add_argument("--seed", type=int, default=0, help="PRNG seed of the scenarios (default 0)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder: checkpoint, history, plots, result")
+    p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
+    p.add_argument("--controller", choices=("afxntsm", "fxntsm"), default="afxntsm")
+    p.add_argument("--lr", type=float, default=0.05, help="adam learning rate (default 0.05)")
+    p.add_argument("--checkpoint-every", type=int, default=10, metavar="K", help="checkpoint every K steps")
+    p.add_argument("--train-t-final", type=float, default=4.0, help="training horizon, s (default 4)")
+    p.add_argument("--train-dt", type=float, default=2e-3, help="training RK4 step, s (default 2e-3)")
+    p.add_argument("--heldout-batch", type=int, default=32, help="held-out scenarios (default 32)")
+    p.add_argument("--heldout-t-final", type=float, default=10.0, help="held-out horizon, s (default 10)")
+    p.add_argument("--heldout-dt", type=float, default=1e-3, help="held-out RK4 step, s (default 1e-3)")
+    p.add_argument("--phi0", type=float, default=0.05, help="initial boundary layer φ of sign(s) (0: exact)")
+    p.add_argument("--phi1", type=float, default=5e-4, help="final boundary layer φ (annealed geometrically)")
+    p.add_argument("--no-eval", action="store_true", help="train only: no baseline, no held-out evaluation")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(run=run)
+
+
+def run(args):
+    from tuning import TuneConfig, tune
+
+    cfg = TuneConfig(
+        controller=args.controller, steps=args.steps, batch=args.batch, pool=args.pool, seed=args.seed, learning_rate=args.lr,
+        phi0=args.phi0, phi1=args.phi1, train_t1=args.train_t_final, train_dt=args.train_dt,
+        heldout_batch=args.heldout_batch, heldout_t1=args.heldout_t_final, heldout_dt=args.heldout_dt,
+        checkpoint_every=args.checkpoint_every,
+    )
+    res = tune(cfg, args.out, resume=args.resume, progress=not args.quiet, evaluate=not args.no_eval)
+    out = {k: res[k] for k in ("initial_gains", "tuned_gains", "train_loss", "heldout", "n_simulations")}
+    out["derivative_free"] = res["derivative_free"]
+    out["out"] = args.out
+    out["wall_time_s"] = res["wall_time_s"]
+    if args.json:
+        print_json(out)
+    else:
+        print(f"train loss {res['train_loss'][0]:.4f} -> {res['train_loss'][1]:.4f}; wrote {args.out}")
+        if res["heldout"]:
+            for name, h in res["heldout"].items():
+                print(f"held-out {name:16s} RMS {h['rms_mean']:.5f} rad, energy {h['energy_mean']:.1f}, "
+                      f"J {h['loss']:.4f}, failed {h['n_failed']}")
+    sys.stderr.flush()
+    return 0

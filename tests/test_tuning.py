@@ -1,0 +1,204 @@
+"""Gain tuning (tuning/, SPEC §8): bijections, objective gradients, masking, baseline, CLI resume."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import afxntsm_jax as afx
+import tuning
+from tuning import AboveOne, GainSpace, Positive, UnitInterval
+
+from conftest import assert_allclose
+
+EXTREME = np.array([-1e3, -750.0, -100.0, -40.0, -1.0, 0.0, 1.0, 40.0, 100.0, 750.0, 1e3])
+
+
+def _admissible(kind, g):
+    return {"positive": g > 0, "unit": (g > 0) & (g < 1), "above_one": g > 1}[kind]
+
+
+@pytest.mark.parametrize("kind,bij", [("positive", Positive(50.0)), ("unit", UnitInterval()),
+                                      ("above_one", AboveOne(0.5))])
+def test_bijection_extremes_finite_admissible_and_inverse(kind, bij):
+    g = np.asarray(bij.forward(jnp.asarray(EXTREME)))
+    assert np.all(np.isfinite(g)) and np.all(_admissible(kind, g)), g
+    grads = np.asarray(jax.vmap(jax.grad(bij.forward))(jnp.asarray(EXTREME)))
+    assert np.all(np.isfinite(grads))
+    # x → g → x where the forward map does not saturate in float64.
+    x = np.linspace(-10.0, 30.0, 81)
+    assert_allclose(bij.inverse(bij.forward(jnp.asarray(x))), x, rtol=0, atol=1e-9)
+    # g → x → g over admissible gains spanning decades.
+    gs = {"positive": np.logspace(-6, 6, 25), "unit": np.linspace(1e-6, 1 - 1e-6, 25),
+          "above_one": 1 + np.logspace(-6, 6, 25)}[kind]
+    assert_allclose(bij.forward(bij.inverse(jnp.asarray(gs))), gs, rtol=1e-12, atol=0)
+
+
+def test_gain_space_extremes_pass_the_controllers_own_checks():
+    ctrl = afx.make_controller("afxntsm")
+    space = GainSpace.from_gains(afx.gains(ctrl), tuning.TUNED["afxntsm"])
+    x0 = space.to_params(afx.gains(ctrl))
+    assert_allclose(x0["theta1"], np.log(np.expm1(1.0)), rtol=1e-14, atol=0)
+    for v in (-1e3, 1e3):
+        gains = {k: float(g) for k, g in space.to_gains({k: jnp.asarray(v) for k in space.names}).items()}
+        afx.set_gains(ctrl, **gains)  # raises ValueError naming the gain if inadmissible
+
+
+# --- objective ------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def short_setup():
+    """Case-2 AFxNTSM, 2 scenarios, T = 0.4 s at dt = 2e-3 s (calibrated at the paper gains)."""
+    system = afx.paper_system(2)
+    g0 = afx.gains(system.controller)
+    space = GainSpace.from_gains(g0, tuning.TUNED["afxntsm"])
+    opts = afx.SimOptions(t1=0.4, dt=2e-3, divergence_bound=1e3)
+    obj = tuning.make_objective(system, space, opts)
+    raw = tuning.make_scenarios(jax.random.PRNGKey(3), 2, t_f_range=(0.1, 0.3))
+    x0 = space.to_params(g0)
+    batch = tuning.calibrate(obj, x0, raw)
+    vg = eqx.filter_jit(lambda o, x, b, phi: o.value_and_grad(x, b, phi))
+    val = eqx.filter_jit(lambda o, x, b, phi: o(x, b, phi)[0])
+    return obj, x0, batch, vg, val
+
+
+def test_objective_is_one_at_the_starting_gains(short_setup):
+    obj, x0, batch, vg, val = short_setup
+    assert_allclose(val(obj, x0, batch, 0.0), 1.0, rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("phi", [0.0, 0.05])
+def test_objective_gradient_matches_central_differences(short_setup, phi):
+    obj, x0, batch, vg, val = short_setup
+    rng = np.random.default_rng(1)
+    x = {k: v + 0.15 * rng.standard_normal() for k, v in x0.items()}
+    (loss, aux), g = vg(obj, x, batch, phi)
+    assert float(aux["grad_kept"]) == 1.0
+    assert_allclose(loss, val(obj, x, batch, phi), rtol=1e-13, atol=0)
+    h = 1e-5
+    for k in x:
+        xp, xm = dict(x), dict(x)
+        xp[k], xm[k] = x[k] + h, x[k] - h
+        fd = (float(val(obj, xp, batch, phi)) - float(val(obj, xm, batch, phi))) / (2 * h)
+        assert_allclose(g[k], fd, rtol=1e-5, atol=1e-9, err_msg=k)
+
+
+def test_failed_member_is_masked_and_penalised(short_setup):
+    obj, x0, batch, vg, val = short_setup
+    x = dict(x0)
+    x["gamma2"] = x0["gamma2"] + 2e4  # γ2 ≈ 1e6: RK4 at dt = 2e-3 s goes unstable
+    raw, status = obj.terms(x, batch)
+    assert np.all(np.asarray(status) != 0), status
+    (loss, aux), g = vg(obj, x, batch, 0.0)
+    assert_allclose(loss, obj.weights.failure, rtol=1e-14, atol=0)
+    assert_allclose(aux["fail_fraction"], 1.0, rtol=0, atol=0)
+    assert all(np.isfinite(float(v)) and float(v) == 0.0 for v in g.values())
+
+
+def _draws(x0, n, scale, seed):
+    rng = np.random.default_rng(seed)
+    return {k: jnp.asarray(v + scale * rng.standard_normal(n)) for k, v in x0.items()}
+
+
+def _check_draws(obj, x0, batch, n, seed):
+    many = eqx.filter_jit(jax.vmap(lambda x: obj.value_and_grad(x, batch, 0.0)))
+    (loss, aux), g = many(_draws(x0, n, 1.5, seed))
+    g = np.stack([np.asarray(v) for v in g.values()], -1)
+    assert np.all(np.isfinite(np.asarray(loss)))
+    assert np.all(np.isfinite(g)), np.argwhere(~np.isfinite(g))
+    return np.asarray(aux["fail_fraction"])
+
+
+def test_no_nan_gradient_over_random_admissible_gains(short_setup):
+    obj, x0, batch, vg, val = short_setup
+    fail = _check_draws(obj, x0, batch, 300, seed=0)
+    assert fail.max() > 0  # the draws do reach gains where RK4 fails, so the masking is exercised
+
+
+@pytest.mark.slow
+def test_no_nan_gradient_over_1000_draws_longer_horizon():
+    system = afx.paper_system(2)
+    g0 = afx.gains(system.controller)
+    space = GainSpace.from_gains(g0, tuning.TUNED["afxntsm"])
+    obj = tuning.make_objective(system, space, afx.SimOptions(t1=2.0, dt=2e-3, divergence_bound=1e3))
+    x0 = space.to_params(g0)
+    batch = tuning.calibrate(obj, x0, tuning.make_scenarios(jax.random.PRNGKey(5), 2))
+    _check_draws(obj, x0, batch, 1000, seed=1)
+
+
+def test_nelder_mead_converges_within_budget():
+    f = lambda x: float(np.sum((x - np.array([1.0, -2.0, 0.5])) ** 2))  # noqa: E731
+    res = tuning.nelder_mead(f, np.zeros(3), max_evaluations=300)
+    assert res.n_evaluations == 300 and len(res.history) == 300
+    assert_allclose(res.x, [1.0, -2.0, 0.5], rtol=0, atol=1e-4)
+    assert np.all(np.diff(res.history) <= 0)
+
+
+# --- CLI: kill and resume -------------------------------------------------------------------
+
+TINY = ["--steps", "60", "--batch", "2", "--pool", "4", "--train-t-final", "1.0", "--train-dt", "5e-3",
+        "--checkpoint-every", "3", "--quiet", "--json"]
+AFXNTSM = [sys.executable, "-m", "afxntsm_jax.cli", "tune"]
+
+
+def _env(tmp_path):
+    env = dict(os.environ)
+    env["JAX_COMPILATION_CACHE_DIR"] = str(tmp_path / "jax_cache")
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    env["JAX_PLATFORMS"] = "cpu"
+    return env
+
+
+def test_cli_tune_sigkill_then_resume_equals_uninterrupted(tmp_path):
+    env = _env(tmp_path)
+    full = subprocess.run(AFXNTSM + TINY + ["--out", str(tmp_path / "full"), "--heldout-batch", "2",
+                                            "--heldout-t-final", "0.5", "--heldout-dt", "5e-3"],
+                          capture_output=True, text=True, env=env, timeout=300)
+    assert full.returncode == 0, full.stderr[-2000:]
+    ref = json.loads(full.stdout)
+    assert set(ref) >= {"initial_gains", "tuned_gains", "train_loss", "heldout", "n_simulations"}
+    assert set(ref["heldout"]) == {"initial", "tuned", "derivative_free"}
+    assert set(ref["heldout"]["tuned"]) >= {"rms_mean", "energy_mean"}
+    assert ref["n_simulations"] == 60 * 2 and ref["derivative_free"]["n_simulations"] <= 60 * 2
+    history = json.load(open(tmp_path / "full" / "history.json"))
+    assert len(history) == 60
+    for row in history:  # every iterate admissible
+        assert row["theta1"] > 0 and row["gamma2"] > 0 and row["lambda3"] > 0
+        assert 0 < row["eta1"] < 1 < row["eta2"] and 0 < row["gamma10"] < 1 < row["gamma20"]
+
+    out = tmp_path / "killed"
+    args = AFXNTSM + TINY + ["--out", str(out), "--no-eval"]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    ckpt = out / "checkpoint.npz"
+    deadline = time.time() + 240
+    while not ckpt.exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.002)
+    proc.send_signal(signal.SIGKILL)
+    assert proc.wait(30) == -signal.SIGKILL
+    with np.load(ckpt) as z:
+        done = len(json.loads(str(z["meta"]))["history"])
+    assert 0 < done < 60  # killed mid-run
+
+    resumed = subprocess.run(args + ["--resume"], capture_output=True, text=True, env=env, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    got = json.loads(resumed.stdout)["tuned_gains"]
+    for k, v in ref["tuned_gains"].items():
+        assert_allclose(got[k], v, rtol=1e-12, atol=1e-12, err_msg=k)
+    assert len(json.load(open(out / "history.json"))) == 60
+
+
+def test_cli_tune_rejects_existing_checkpoint_and_bad_values(tmp_path):
+    from afxntsm_jax import cli
+
+    (tmp_path / "x").mkdir()
+    (tmp_path / "x" / "checkpoint.npz").write_bytes(b"")
+    assert cli.main(["tune", "--out", str(tmp_path / "x"), "--steps", "1"]) == 2
+    assert cli.main(["tune", "--out", str(tmp_path / "y"), "--batch", "0"]) == 2
