@@ -151,7 +151,7 @@ def test_simulated_scalar_systems_settle_before_tight_bound(simulate_scalar):
                            - afx.scalar_settling_time(a, p, b, q, eps))
         assert_allclose(ti, exact, rtol=1e-6, atol=0, err_msg=f"law {(a, p, b, q)}")
         assert np.all(ti <= Tstar * (1 + 1e-7)), (a, p, b, q, ti, Tstar)  # 1e-7: integration error (rtol 1e-9)
-        assert np.all(np.diff(ti[np.argsort(np.abs(x0))]) > 0)
+        assert np.all(np.diff(ti[np.argsort(np.abs(x0))]) > -1e-7 * Tstar)  # non-decreasing in |x0|
         # ... and approaches T*: the gap is at most ∫_{|x0|}^∞ b⁻¹x^{−q} + ∫_0^ε a⁻¹x^{−p}.
         gap = np.abs(x0) ** (1 - q) / (b * (q - 1)) + eps ** (1 - p) / (a * (1 - p))
         assert np.all(Tstar - ti <= gap + 1e-6 * Tstar), (a, p, b, q)

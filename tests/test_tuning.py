@@ -33,8 +33,8 @@ def test_bijection_extremes_finite_admissible_and_inverse(kind, bij):
     assert np.all(np.isfinite(g)) and np.all(_admissible(kind, g)), g
     grads = np.asarray(jax.vmap(jax.grad(bij.forward))(jnp.asarray(EXTREME)))
     assert np.all(np.isfinite(grads))
-    # x → g → x where the forward map does not saturate in float64.
-    x = np.linspace(-10.0, 30.0, 81)
+    # x → g → x where the forward map is well conditioned in float64.
+    x = np.linspace(-10.0, 10.0, 81)  # beyond, sigmoid rounds 1 − g (|x| > ~17) or softplus(x) underflows
     assert_allclose(bij.inverse(bij.forward(jnp.asarray(x))), x, rtol=0, atol=1e-9)
     # g → x → g over admissible gains spanning decades.
     gs = {"positive": np.logspace(-6, 6, 25), "unit": np.linspace(1e-6, 1 - 1e-6, 25),
@@ -56,12 +56,17 @@ def test_gain_space_extremes_pass_the_controllers_own_checks():
 
 @pytest.fixture(scope="module")
 def short_setup():
-    """Case-2 AFxNTSM, 2 scenarios, T = 0.4 s at dt = 2e-3 s (calibrated at the paper gains)."""
+    """Case-2 AFxNTSM, 2 scenarios, T = 0.3 s at dt = 2e-3 s (calibrated at the paper gains).
+
+    Energy penalty on; peak-torque and chattering penalties off here, because max_k |u_k| and
+    Σ_k |u_{k+1} − u_k| have kinks that central differences straddle (their AD is checked for NaN
+    in the random-draw tests, which use the default weights).
+    """
     system = afx.paper_system(2)
     g0 = afx.gains(system.controller)
     space = GainSpace.from_gains(g0, tuning.TUNED["afxntsm"])
-    opts = afx.SimOptions(t1=0.4, dt=2e-3, divergence_bound=1e3)
-    obj = tuning.make_objective(system, space, opts)
+    opts = afx.SimOptions(t1=0.3, dt=2e-3, divergence_bound=1e3)
+    obj = tuning.make_objective(system, space, opts, tuning.Weights(peak_torque=0.0, chattering=0.0))
     raw = tuning.make_scenarios(jax.random.PRNGKey(3), 2, t_f_range=(0.1, 0.3))
     x0 = space.to_params(g0)
     batch = tuning.calibrate(obj, x0, raw)
@@ -72,32 +77,31 @@ def short_setup():
 
 def test_objective_is_one_at_the_starting_gains(short_setup):
     obj, x0, batch, vg, val = short_setup
-    assert_allclose(val(obj, x0, batch, 0.0), 1.0, rtol=1e-12, atol=0)
+    assert_allclose(val(obj, x0, batch, jnp.asarray(0.0)), 1.0, rtol=1e-12, atol=0)
 
 
-@pytest.mark.parametrize("phi", [0.0, 0.05])
-def test_objective_gradient_matches_central_differences(short_setup, phi):
+def test_objective_gradient_matches_central_differences(short_setup):
     obj, x0, batch, vg, val = short_setup
     rng = np.random.default_rng(1)
     x = {k: v + 0.15 * rng.standard_normal() for k, v in x0.items()}
-    (loss, aux), g = vg(obj, x, batch, phi)
-    assert float(aux["grad_kept"]) == 1.0
-    assert_allclose(loss, val(obj, x, batch, phi), rtol=1e-13, atol=0)
     h = 1e-5
-    for k in x:
-        xp, xm = dict(x), dict(x)
-        xp[k], xm[k] = x[k] + h, x[k] - h
-        fd = (float(val(obj, xp, batch, phi)) - float(val(obj, xm, batch, phi))) / (2 * h)
-        assert_allclose(g[k], fd, rtol=1e-5, atol=1e-9, err_msg=k)
+    for phi in (jnp.asarray(0.0), jnp.asarray(0.05)):  # exact and smoothed sign
+        (loss, aux), g = vg(obj, x, batch, phi)
+        assert float(aux["grad_kept"]) == 1.0
+        assert float(aux["terms"][1]) > 1.0  # the energy penalty is active at x
+        assert_allclose(loss, val(obj, x, batch, phi), rtol=1e-13, atol=0)
+        for k in x:
+            xp, xm = dict(x), dict(x)
+            xp[k], xm[k] = x[k] + h, x[k] - h
+            fd = (float(val(obj, xp, batch, phi)) - float(val(obj, xm, batch, phi))) / (2 * h)
+            assert_allclose(g[k], fd, rtol=1e-5, atol=1e-9, err_msg=f"{k}, phi = {float(phi)}")
 
 
 def test_failed_member_is_masked_and_penalised(short_setup):
     obj, x0, batch, vg, val = short_setup
     x = dict(x0)
     x["gamma2"] = x0["gamma2"] + 2e4  # γ2 ≈ 1e6: RK4 at dt = 2e-3 s goes unstable
-    raw, status = obj.terms(x, batch)
-    assert np.all(np.asarray(status) != 0), status
-    (loss, aux), g = vg(obj, x, batch, 0.0)
+    (loss, aux), g = vg(obj, x, batch, jnp.asarray(0.0))
     assert_allclose(loss, obj.weights.failure, rtol=1e-14, atol=0)
     assert_allclose(aux["fail_fraction"], 1.0, rtol=0, atol=0)
     assert all(np.isfinite(float(v)) and float(v) == 0.0 for v in g.values())
@@ -106,6 +110,15 @@ def test_failed_member_is_masked_and_penalised(short_setup):
 def _draws(x0, n, scale, seed):
     rng = np.random.default_rng(seed)
     return {k: jnp.asarray(v + scale * rng.standard_normal(n)) for k, v in x0.items()}
+
+
+def _default_objective(t1, seed):
+    system = afx.paper_system(2)
+    g0 = afx.gains(system.controller)
+    space = GainSpace.from_gains(g0, tuning.TUNED["afxntsm"])
+    obj = tuning.make_objective(system, space, afx.SimOptions(t1=t1, dt=2e-3, divergence_bound=1e3))
+    x0 = space.to_params(g0)
+    return obj, x0, tuning.calibrate(obj, x0, tuning.make_scenarios(jax.random.PRNGKey(seed), 2))
 
 
 def _check_draws(obj, x0, batch, n, seed):
@@ -117,21 +130,14 @@ def _check_draws(obj, x0, batch, n, seed):
     return np.asarray(aux["fail_fraction"])
 
 
-def test_no_nan_gradient_over_random_admissible_gains(short_setup):
-    obj, x0, batch, vg, val = short_setup
-    fail = _check_draws(obj, x0, batch, 300, seed=0)
+def test_no_nan_gradient_over_random_admissible_gains():
+    fail = _check_draws(*_default_objective(0.3, seed=4), 300, seed=0)
     assert fail.max() > 0  # the draws do reach gains where RK4 fails, so the masking is exercised
 
 
 @pytest.mark.slow
 def test_no_nan_gradient_over_1000_draws_longer_horizon():
-    system = afx.paper_system(2)
-    g0 = afx.gains(system.controller)
-    space = GainSpace.from_gains(g0, tuning.TUNED["afxntsm"])
-    obj = tuning.make_objective(system, space, afx.SimOptions(t1=2.0, dt=2e-3, divergence_bound=1e3))
-    x0 = space.to_params(g0)
-    batch = tuning.calibrate(obj, x0, tuning.make_scenarios(jax.random.PRNGKey(5), 2))
-    _check_draws(obj, x0, batch, 1000, seed=1)
+    _check_draws(*_default_objective(3.0, seed=5), 1000, seed=1)
 
 
 def test_nelder_mead_converges_within_budget():

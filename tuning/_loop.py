@@ -3,7 +3,8 @@
 Training: Case-2 closed loop (fault F = (0, 0.7 u2), abrupt), a pool of
 scenarios (initial states spread around the paper's q(0), fault times spread),
 a fresh minibatch of B of them at every step (drawn from the seed and the step),
-at a cheaper setting (default T = 4 s, dt = 2e-3 s), φ annealed. Evaluation:
+at a cheaper setting (default T = 4 s, dt = 2e-3 s), with the
+smoothed sign s/(|s| + φ), φ annealed from φ0 to φ1. Evaluation:
 the exact law (φ = 0) on a held-out batch drawn with another key, at the paper
 setting (T = 10 s, dt = 1e-3 s), for the starting gains, the tuned gains and the
 derivative-free baseline given the same number of simulated trajectories.
@@ -43,7 +44,7 @@ class TuneConfig:
     """Everything that defines a tuning run (a resumed run must have the same)."""
 
     controller: str = "afxntsm"
-    steps: int = 150
+    steps: int = 300
     batch: int = 16
     pool: int = 64
     seed: int = 0

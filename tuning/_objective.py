@@ -3,17 +3,18 @@
 For gains g(x) (`GainSpace`) and a batch of B scenarios (initial states and
 fault times),
 
-    J(x) = (1/B) Σ_b [ok_b r̄_b / r̄_b⁰ + (1 − ok_b) w_fail]
+    J(x) = Σ_b [ok_b r̄_b + (1 − ok_b) w_fail r̄_b⁰] / Σ_b r̄_b⁰
            + Σ_{k ∈ E, U, C} w_k max(X_k / β_k − 1, 0)²,
-    X_k  = (1/B) Σ_b [ok_b m_{k,b} / m_{k,b}⁰ + (1 − ok_b)],
+    X_k  = Σ_b [ok_b m_{k,b} + (1 − ok_b) m_{k,b}⁰] / Σ_b m_{k,b}⁰,
 
 with r̄ the per-joint RMS of e averaged over the joints (the paper's metric),
 and the penalised metrics m_E = E = ∫‖u‖² dt, m_U = Ū the peak |u_i|
 averaged over the joints, m_C = C̄ the chattering index (total variation of
 u_i per second) averaged over the joints (SPEC §5). The superscript 0 marks a
 scenario's own value at the starting gains (`calibrate` stores them in the
-batch as ``ref``), so every term is a ratio to the starting gains on the same
-scenario (low variance across scenarios), J = 1 at the start, and the budgets
+batch as ``ref``), so every term is the batch-mean metric divided by the
+batch-mean metric of the starting gains *on the same scenarios* (low variance
+from one minibatch to the next), J = 1 at the start, and the budgets
 β_k (default 1) say "no more energy / peak torque / chattering than the
 starting gains". Above its budget a penalty grows quadratically, so the gains
 cannot grow without bound.
@@ -132,12 +133,13 @@ def _aggregate(raw, status, ref, weights: Weights):
     """J from the raw terms (B, 4), status (B,) and references (B, 4) of a batch (module docstring)."""
     ok = status == OK
     okf = ok.astype(raw.dtype)
-    ratios = jnp.where(ok[:, None], raw / ref, 1.0)  # failed members: neutral ratio 1
-    rms_cost = jnp.mean(jnp.where(ok, ratios[:, 0], weights.failure))
-    X = jnp.mean(ratios[:, 1:], axis=0)
+    safe = jnp.where(ok[:, None], raw, ref)  # failed members: their reference (neutral)
+    total_ref = jnp.sum(ref, axis=0)
+    rms_cost = jnp.sum(jnp.where(ok, safe[:, 0], weights.failure * ref[:, 0])) / total_ref[0]
+    X = jnp.sum(safe[:, 1:], axis=0) / total_ref[1:]
     excess = jnp.maximum(X / weights.budgets() - 1, 0)
     loss = rms_cost + jnp.sum(weights.penalty_weights() * excess**2)
-    rms_ok = jnp.sum(okf * ratios[:, 0]) / jnp.maximum(jnp.sum(okf), 1)
+    rms_ok = jnp.sum(okf * safe[:, 0]) / jnp.maximum(jnp.sum(okf * ref[:, 0]), jnp.finfo(raw.dtype).tiny)
     aux = dict(terms=jnp.concatenate([rms_ok[None], X]), fail_fraction=1 - jnp.mean(okf))
     return loss, aux
 
@@ -172,7 +174,7 @@ class Objective(eqx.Module):
         return jax.vmap(lambda *m: self._member(params, *m, phi))(batch.q0, batch.dq0, batch.t_f)
 
     def __call__(self, params, batch: Scenarios, phi=0.0):
-        """J and aux = {terms: (mean r̄/r̄⁰ over ok members, X_E, X_U, X_C), fail_fraction}."""
+        """J and aux = {terms: (Σ r̄ / Σ r̄⁰ over ok members, X_E, X_U, X_C), fail_fraction}."""
         raw, status = self.terms(params, batch, phi)
         return _aggregate(raw, status, batch.ref, self.weights)
 

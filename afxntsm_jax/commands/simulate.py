@@ -17,11 +17,15 @@ CASES = {
 
 def add_parser(sub):
     p = sub.add_parser("simulate", help="simulate one closed-loop trajectory",
-                       description="Simulate one closed-loop trajectory of the paper's 2-DOF arm.")
+                       description="Simulate one closed-loop trajectory of the paper's 2-DOF arm, or of a "
+                       "planar N-link arm with the Lagrangian M, C, G by autodiff (--links N).")
     p.add_argument("--case", choices=sorted(CASES), default="paper2", help="preset scenario (default paper2)")
     p.add_argument("--controller", help="controller: " + ", ".join(afx.CONTROLLERS))
-    p.add_argument("--q0", nargs=2, type=float, metavar=("Q1", "Q2"), help="initial joint angles, rad")
-    p.add_argument("--dq0", nargs=2, type=float, metavar=("D1", "D2"), help="initial joint rates, rad/s")
+    p.add_argument("--links", type=int, default=2, metavar="N",
+                   help="number of links N >= 2 (default 2: the paper's closed-form arm; N > 2: the "
+                   "default N-link arm of afxntsm_jax._nlink_presets)")
+    p.add_argument("--q0", nargs="+", type=float, metavar="Q", help="initial joint angles, rad (N values)")
+    p.add_argument("--dq0", nargs="+", type=float, metavar="D", help="initial joint rates, rad/s (N values)")
     p.add_argument("--t-final", type=float, default=10.0, help="horizon T, s (default 10)")
     p.add_argument("--dt", type=float, default=1e-3, help="RK4 step and output spacing, s (default 1e-3)")
     p.add_argument("--solver", default="rk4", help="diffrax solver name (default rk4)")
@@ -55,15 +59,18 @@ def scenario(args) -> dict:
     cfg.setdefault("fault_joint", 2)
     cfg["fault_zeta"] = args.fault_zeta if args.fault_zeta is not None else float("inf")
     cfg["fault_bias"] = args.fault_bias
-    cfg["q0"] = list(args.q0) if args.q0 is not None else list(afx.PAPER_Q0)
-    cfg["dq0"] = list(args.dq0) if args.dq0 is not None else list(afx.PAPER_DQ0)
+    if args.links < 2:
+        raise ValueError(f"--links must be >= 2, got {args.links}")
+    cfg["links"] = args.links
+    cfg["q0"] = list(args.q0) if args.q0 is not None else list(afx.nlink_q0(args.links))
+    cfg["dq0"] = list(args.dq0) if args.dq0 is not None else list(afx.nlink_dq0(args.links))
     return cfg
 
 
 def build(cfg, gains_override):
     """(system, controller) from a resolved configuration."""
     controller = afx.make_controller(cfg["controller"], **gains_override)
-    n = 2
+    n = cfg["links"]
     if cfg["fault"]:
         j = cfg["fault_joint"]
         if not 1 <= j <= n:
@@ -75,7 +82,9 @@ def build(cfg, gains_override):
         )
     else:
         fault = afx.no_fault(n)
-    return afx.paper_system(controller=controller, fault=fault)
+    if n == 2:
+        return afx.paper_system(controller=controller, fault=fault)
+    return afx.nlink_system(n, controller=controller, fault=fault)
 
 
 def run(args):
@@ -83,7 +92,7 @@ def run(args):
     system = build(cfg, parse_sets(args.gains))
     opts = afx.SimOptions(t1=args.t_final, dt=args.dt, solver=args.solver, adaptive=args.adaptive,
                           epsilon=args.epsilon)
-    q0, dq0 = vector("--q0", cfg["q0"], 2), vector("--dq0", cfg["dq0"], 2)
+    q0, dq0 = vector("--q0", cfg["q0"], system.n), vector("--dq0", cfg["dq0"], system.n)
     dtype = jnp.float32 if args.dtype == "float32" else jnp.float64
     print(f"simulating {cfg['controller']} for {opts.t1:g} s (dt = {opts.dt:g} s, {args.solver})...", file=sys.stderr)
     sol = afx.simulate(system, q0, dq0, opts, dtype=dtype)
@@ -108,8 +117,7 @@ def run(args):
     if args.json:
         print_json(out)
     else:
-        e1, e2 = out["rms"]
-        print(f"status {sol.status}: RMS e1 = {e1:.5f} rad, e2 = {e2:.5f} rad; "
-              f"max |u| = {out['max_abs_u'][0]:.1f}, {out['max_abs_u'][1]:.1f} N·m; "
-              f"settling time {m['settling_time']} s")
+        rms = ", ".join(f"e{i + 1} = {v:.5f} rad" for i, v in enumerate(out["rms"]))
+        peak = ", ".join(f"{v:.1f}" for v in out["max_abs_u"])
+        print(f"status {sol.status}: RMS {rms}; max |u| = {peak} N·m; settling time {m['settling_time']} s")
     return 0 if sol.status == "ok" else 1

@@ -11,7 +11,7 @@ def add_parser(sub):
         description="Tune the gains by adam through the simulator over a batch of Case-2 scenarios, then "
         "compare the paper gains, the tuned gains and a Nelder-Mead baseline (same number of simulated "
         "trajectories) on held-out scenarios with the exact law.")
-    p.add_argument("--steps", type=int, default=150, help="optimiser steps (default 150)")
+    p.add_argument("--steps", type=int, default=300, help="optimiser steps (default 300)")
     p.add_argument("--batch", type=int, default=16, help="training scenarios B (default 16)")
     p.add_argument("--pool", type=int, default=64, help="training scenario pool; B are drawn per step (default 64)")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed of the scenarios (default 0)")
@@ -25,8 +25,9 @@ def add_parser(sub):
     p.add_argument("--heldout-batch", type=int, default=32, help="held-out scenarios (default 32)")
     p.add_argument("--heldout-t-final", type=float, default=10.0, help="held-out horizon, s (default 10)")
     p.add_argument("--heldout-dt", type=float, default=1e-3, help="held-out RK4 step, s (default 1e-3)")
-    p.add_argument("--phi0", type=float, default=0.05, help="initial boundary layer φ of sign(s) (0: exact)")
-    p.add_argument("--phi1", type=float, default=5e-4, help="final boundary layer φ (annealed geometrically)")
+    p.add_argument("--phi0", type=float, default=0.05,
+                   help="training: initial boundary layer φ of sign(s) (default 0.05; 0 with --phi1 0: exact law)")
+    p.add_argument("--phi1", type=float, default=5e-4, help="training: final φ, annealed geometrically (default 5e-4)")
     p.add_argument("--no-eval", action="store_true", help="train only: no baseline, no held-out evaluation")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
