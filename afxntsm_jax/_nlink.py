@@ -133,8 +133,12 @@ class NLinkArm(eqx.Module):
         return self.kinetic_energy(q, dq) + self.potential_energy(q)
 
     def forward_dynamics(self, q, dq, tau):
-        """q̈ = M(q)⁻¹ (τ − C(q, q̇) q̇ − G(q)) (eq. 1)."""
-        return solve_small(self.M(q), tau - self.Cqdot(q, dq) - self.G(q))
+        """q̈ = M(q)⁻¹ (τ − C(q, q̇) q̇ − G(q)) (eq. 1), shape (..., n)."""
+
+        def one(q, dq, tau):
+            return solve_small(self._M(q), tau - self._Cqdot(q, dq) - jax.grad(self._potential)(q))
+
+        return jnp.vectorize(one, signature="(n),(n),(n)->(n)")(q, dq, tau)
 
 
 #: Link parameters of the §6 arm: link 1 and link 2 (true masses).

@@ -15,6 +15,16 @@ For n = 2 everything here is the paper's Case 2 (§6), built on the autodiff arm
 - controller: AFxNTSM with the paper's gains (§6; every gain is a scalar
   shared by the joints, so none depends on n); fault: F_2 = 0.7 u_2 from
   t_f = 2 s, abrupt (the Case-2 fault).
+
+The paper's gains were checked unchanged on 10 s runs (RK4, dt = 1e-3 s):
+N = 3 settles (max |e_i| ≤ 1e-3 rad) at 0.46 s and stays there through the
+fault; N = 6 settles at 0.46 s without a fault, but with the joint-2 gain
+fault its error stays bounded without converging (max |e_2| 6e-3 rad on
+[2, 3] s, 8e-3 rad on [8, 10] s). The actuator gain fault enters as
+M⁻¹(I + F)M0, whose symmetric part is indefinite for N ≥ 3 (min eigenvalue
+−11 for N = 6 at q_d(5 s)), so the element-wise sign(s) law cannot reject it
+fully; larger γ1 = γ2 = 200 shrinks the residual to 1.4e-3 rad, faster
+adaptation (λ = 2) diverges. The defaults stay the paper's.
 """
 
 import equinox as eqx

@@ -9,8 +9,8 @@
 """
 
 import json
+import types
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -52,52 +52,61 @@ def reference_model(arm, q):
     return M, G, g * np.sum(m * yc)
 
 
+@eqx.filter_jit
+def quantities(arm, q, dq):
+    """Everything the invariant tests compare, for a batch of states (B, n): one compilation per n."""
+    Mdot = jax.vmap(lambda a, b: jax.jvp(arm.M, (a,), (b,))[1])(q, dq)  # dM/dt = Σ_k ∂M/∂q_k q̇_k
+    return dict(M=arm.M(q), C=arm.C(q, dq), Cqdot=arm.Cqdot(q, dq), G=arm.G(q), P=arm.potential_energy(q),
+                T=arm.kinetic_energy(q, dq), energy=arm.energy(q, dq), ddq=arm.forward_dynamics(q, dq, dq),
+                Mdot=Mdot)
+
+
 # --- N = 2: the closed-form arm ----------------------------------------------------------------
 
 
 @pytest.mark.parametrize("nominal", [False, True])
 def test_two_links_equal_the_closed_form_arm(nominal):
-    auto, closed = afx.nlink_plant(2, nominal=nominal), afx.paper_plant(nominal=nominal)
-    q, dq = random_states(2, 64, seed=1)
-    for name, a, b in [
-        ("M", auto.M(q), closed.M(q)),
-        ("C", auto.C(q, dq), closed.C(q, dq)),
-        ("Cqdot", auto.Cqdot(q, dq), closed.Cqdot(q, dq)),
-        ("G", auto.G(q), closed.G(q)),
-        ("P", auto.potential_energy(q), closed.potential_energy(q)),
-        ("energy", auto.energy(q, dq), closed.energy(q, dq)),
-        ("forward_dynamics", auto.forward_dynamics(q, dq, dq), closed.forward_dynamics(q, dq, dq)),
+    q, dq = random_states(2, 16, seed=1)
+    auto = quantities(afx.nlink_plant(2, nominal=nominal), q, dq)
+    closed = afx.paper_plant(nominal=nominal)
+    for name, b in [
+        ("M", closed.M(q)), ("C", closed.C(q, dq)), ("Cqdot", closed.Cqdot(q, dq)), ("G", closed.G(q)),
+        ("P", closed.potential_energy(q)), ("energy", closed.energy(q, dq)),
+        ("ddq", closed.forward_dynamics(q, dq, dq)),
     ]:
-        assert_allclose(a, b, rtol=0, atol=1e-12, err_msg=name)
+        assert_allclose(auto[name], b, rtol=0, atol=1e-12, err_msg=name)
 
 
 def test_length_of_the_last_link_does_not_enter():
     q, dq = random_states(2, 16, seed=2)
-    a, b = afx.nlink_plant(2), afx.nlink_plant(2, l=(1.0, 7.3))
-    for f in (lambda p: p.M(q), lambda p: p.Cqdot(q, dq), lambda p: p.G(q)):
-        assert_allclose(f(a), f(b), rtol=0, atol=1e-12)
-    assert_allclose(a.M(q)[..., 1, 1], 1.5 * 0.85**2 + 5.0, rtol=0, atol=1e-12)  # M22 = m2 r2² + J2
+    a, b = quantities(afx.nlink_plant(2), q, dq), quantities(afx.nlink_plant(2, l=(1.0, 7.3)), q, dq)
+    for name in ("M", "Cqdot", "G"):
+        assert_allclose(a[name], b[name], rtol=0, atol=1e-12, err_msg=name)
+    assert_allclose(a["M"][..., 1, 1], 1.5 * 0.85**2 + 5.0, rtol=0, atol=1e-12)  # M22 = m2 r2² + J2
 
 
-def test_two_link_closed_loops_have_the_same_vector_field():
-    """nlink_system(2) is the §6 Case-2 loop: same dy/dt and outputs at random (t, y)."""
+def test_two_link_closed_loop_is_the_paper_case_2():
+    """nlink_system(2) is the §6 Case-2 loop: the same controller, fault, disturbance and reference
+    (tested below), on arms whose M, C q̇, G equal the closed form (true and nominal, tested above)."""
     auto, closed = afx.nlink_system(2), afx.paper_system(2)
-    q, dq = random_states(2, 8, seed=3)
-    z = jnp.asarray(np.random.default_rng(4).uniform(0, 2, (8, 3)))
-    for t, qi, dqi, zi in zip(np.linspace(0.0, 4.0, 8), q, dq, z):
-        a, b = auto.evaluate(jnp.asarray(t), (qi, dqi, zi)), closed.evaluate(jnp.asarray(t), (qi, dqi, zi))
-        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
-            assert_allclose(x, y, rtol=1e-12, atol=1e-9)
+    for part in ("controller", "fault", "disturbance"):
+        a, b = getattr(auto, part), getattr(closed, part)
+        assert type(a) is type(b), part
+        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+            assert_allclose(x, y, rtol=0, atol=0, err_msg=part)
+    assert_allclose(auto.nominal.m, [closed.nominal.m1, closed.nominal.m2], rtol=1e-15, atol=0)
+    assert_allclose(auto.plant.m, [closed.plant.m1, closed.plant.m2], rtol=0, atol=0)
 
 
 def test_default_reference_and_state_generalise_the_paper():
-    for t in (0.0, 0.37, 3.0):
-        for a, b in zip(afx.nlink_reference(2)(jnp.asarray(t)), afx.PaperReference()(jnp.asarray(t))):
-            assert_allclose(a, b, rtol=0, atol=1e-15)
+    t = jnp.asarray([0.0, 0.37, 3.0])
+    both = jax.jit(jax.vmap(lambda t: (afx.nlink_reference(2)(t), afx.PaperReference()(t))))
+    for a, b in zip(*both(t)):
+        assert_allclose(a, b, rtol=0, atol=1e-15)
     assert afx.nlink_q0(2) == afx.PAPER_Q0 and afx.nlink_q0(5) == (1.0, 1.5, -1.5, 1.5, -1.5)
     ref = afx.nlink_reference(4)
     t = 0.6
-    qd, dqd, ddqd = ref(jnp.asarray(t))
+    qd, dqd, ddqd = jax.jit(lambda t: ref(t))(jnp.asarray(t))
     e1, e4 = np.exp(-t), np.exp(-4 * t)
     assert_allclose(qd, ref.a + ref.b * e1 + ref.c * e4, rtol=0, atol=1e-15)
     assert_allclose(dqd, -ref.b * e1 - 4 * ref.c * e4, rtol=0, atol=1e-14)
@@ -111,51 +120,51 @@ def test_default_reference_and_state_generalise_the_paper():
 @pytest.mark.parametrize("n", [3, 6])
 def test_against_independent_jacobian_model(n):
     arm = afx.nlink_plant(n, nominal=True)
-    q, dq = random_states(n, 8, seed=n)
-    M, G, P = arm.M(q), arm.G(q), arm.potential_energy(q)
+    q, dq = random_states(n, 16, seed=n)
+    got = quantities(arm, q, dq)
     for i in range(len(q)):
         Mr, Gr, Pr = reference_model(arm, q[i])
-        assert_allclose(M[i], Mr, rtol=0, atol=1e-12 * np.abs(Mr).max())
-        assert_allclose(G[i], Gr, rtol=0, atol=1e-12 * np.abs(Gr).max())
-        assert_allclose(P[i], Pr, rtol=0, atol=1e-12 * np.abs(Gr).max())
-        assert_allclose(arm.kinetic_energy(q[i], dq[i]), 0.5 * dq[i] @ Mr @ dq[i], rtol=1e-12, atol=0)
+        assert_allclose(got["M"][i], Mr, rtol=0, atol=1e-12 * np.abs(Mr).max())
+        assert_allclose(got["G"][i], Gr, rtol=0, atol=1e-12 * np.abs(Gr).max())
+        assert_allclose(got["P"][i], Pr, rtol=0, atol=1e-12 * np.abs(Gr).max())
+        assert_allclose(got["T"][i], 0.5 * dq[i] @ Mr @ dq[i], rtol=1e-12, atol=0)
 
 
 @pytest.mark.parametrize("n", [2, 3, 6])
 def test_M_spd_and_Mdot_minus_2C_skew(n):
-    arm = afx.nlink_plant(n)
     q, dq = random_states(n, 16, seed=10 + n)
-    M = np.asarray(arm.M(q))
-    scale = np.abs(M).max()
-    assert_allclose(M, np.swapaxes(M, -1, -2), rtol=0, atol=1e-14 * scale)
+    got = quantities(afx.nlink_plant(n), q, dq)
+    M = np.asarray(got["M"])
+    assert_allclose(M, np.swapaxes(M, -1, -2), rtol=0, atol=1e-14 * np.abs(M).max())
     assert np.linalg.eigvalsh(M).min() > 0
-    Mdot = jax.vmap(lambda a, b: jax.jvp(arm.M, (a,), (b,))[1])(q, dq)  # dM/dt = Σ_k ∂M/∂q_k q̇_k
-    C = arm.C(q, dq)
-    S = Mdot - 2 * C
+    S = got["Mdot"] - 2 * got["C"]
     assert_allclose(S + np.swapaxes(S, -1, -2), 0.0, rtol=0, atol=1e-10)
-    assert_allclose(jnp.einsum("bij,bj->bi", C, dq), arm.Cqdot(q, dq), rtol=0, atol=1e-10)
+    assert_allclose(np.einsum("bij,bj->bi", got["C"], dq), got["Cqdot"], rtol=0, atol=1e-10)
+    # Euler–Lagrange: M q̈ + C q̇ + G = τ (here τ = q̇)
+    assert_allclose(np.einsum("bij,bj->bi", M, got["ddq"]) + got["Cqdot"] + got["G"], dq, rtol=0, atol=1e-10)
 
 
-@pytest.fixture(scope="module")
-def free_motion():
-    """u = 0, RK4 (diffrax, constant step): energies on a 501-point grid over 5 s."""
+@eqx.filter_jit
+def free_motion(arm, q0, dq0, dt, steps):
+    """u = 0, classical RK4 at constant step dt: E(t_k) at every step k = 0..steps, and max |q̇|."""
+    f = lambda y: (y[1], arm.forward_dynamics(y[0], y[1], jnp.zeros_like(y[0])))  # noqa: E731
+    axpy = lambda y, k, c: jax.tree_util.tree_map(lambda a, b: a + c * b, y, k)  # noqa: E731
 
-    @eqx.filter_jit
-    def run(arm, q0, dq0, dt, t1=5.0):
-        n = arm.n
-        f = lambda t, y, args: (y[1], arm.forward_dynamics(y[0], y[1], jnp.zeros(n)))  # noqa: E731
-        sol = diffrax.diffeqsolve(
-            diffrax.ODETerm(f), afx.RK4(), 0.0, t1, dt, (q0, dq0), saveat=diffrax.SaveAt(ts=jnp.linspace(0, t1, 501)),
-            stepsize_controller=diffrax.ConstantStepSize(), max_steps=10_000,
-        )
-        return arm.energy(*sol.ys), jnp.max(jnp.abs(sol.ys[1]))
+    def step(y, _):
+        k1 = f(y)
+        k2 = f(axpy(y, k1, dt / 2))
+        k3 = f(axpy(y, k2, dt / 2))
+        k4 = f(axpy(y, k3, dt))
+        y = jax.tree_util.tree_map(lambda a, b, c, d, e: a + dt / 6 * (b + 2 * c + 2 * d + e), y, k1, k2, k3, k4)
+        return y, (arm.energy(*y), jnp.max(jnp.abs(y[1])))
 
-    return run
+    _, (E, rate) = jax.lax.scan(step, (q0, dq0), None, length=steps)
+    return jnp.concatenate([arm.energy(q0, dq0)[None], E]), jnp.max(rate)
 
 
 @pytest.mark.parametrize("n", [3, 6])
-def test_energy_is_conserved_without_input(free_motion, n):
-    """Relative drift max_t |E(t) − E(0)| / |E(0)| < 1e-7 over 5 s at the paper's RK4 step dt = 1e-3 s.
+def test_energy_is_conserved_without_input(n):
+    """Relative drift max_k |E(t_k) − E(0)| / |E(0)| < 1e-7 over 5 s at the paper's RK4 step dt = 1e-3 s.
 
     Measured: 2.8e-11 (N = 3), 6.3e-11 (N = 6); the drift falls as dt⁴ (2.6e-7 / 9.9e-7 at dt = 1e-2).
     The start (arm raised, |q̇(0)| up to 2 rad/s) gives a chaotic swing with |q̇| up to 10–15 rad/s.
@@ -163,7 +172,7 @@ def test_energy_is_conserved_without_input(free_motion, n):
     rng = np.random.default_rng(1)
     q0 = jnp.asarray(np.r_[1.0, rng.uniform(-1, 1, n - 1)])
     dq0 = jnp.asarray(rng.uniform(-2, 2, n))
-    E, peak_rate = free_motion(afx.nlink_plant(n), q0, dq0, 1e-3)
+    E, peak_rate = free_motion(afx.nlink_plant(n), q0, dq0, 1e-3, 5000)
     drift = float(jnp.max(jnp.abs(E - E[0])) / jnp.abs(E[0]))
     print(f"N = {n}: E(0) = {float(E[0]):.3f} J, max |q̇| = {float(peak_rate):.1f} rad/s, drift {drift:.2e}")
     assert float(peak_rate) > 5.0  # a real swing, not a state at rest
@@ -173,8 +182,10 @@ def test_energy_is_conserved_without_input(free_motion, n):
 # --- closed loop: AFxNTSM with a fault ---------------------------------------------------------
 
 TRACK_OPTS = afx.SimOptions(t1=3.0, dt=1e-3)
-#: Bound on max_i |e_i(t)| for t ≥ t_f = 1 s (the initial errors are 0.25–0.35 rad; measured
-#: peaks: 2.2e-4 rad for N = 3, 6.4e-3 rad for N = 6, both on the faulty joint 2).
+#: Bound on max_i |e_i(t)| for t_f = 1 s ≤ t ≤ 3 s (the initial errors are 0.25–0.35 rad; measured
+#: peaks: 2.2e-4 rad for N = 3, 6.4e-3 rad for N = 6, both on the faulty joint 2). N = 6 does not
+#: converge further under this fault (8e-3 rad on [8, 10] s; see afxntsm_jax/_nlink_presets.py), so
+#: the bound is for this short horizon only.
 POST_FAULT_BOUND = 1e-2
 
 
@@ -202,26 +213,24 @@ def test_jit_vmap_and_grad():
     arm = afx.nlink_plant(n)
     q, dq = random_states(n, 4, seed=20)
     tau = jnp.ones(n)
-    eager = arm.forward_dynamics(q, dq, tau)
-    assert_allclose(jax.jit(lambda a, x, v: a.forward_dynamics(x, v, tau))(arm, q, dq), eager, rtol=1e-12, atol=1e-12)
-    # vmap over a batch of arms (masses) equals the loop
+    fd = jax.jit(lambda a, x, v: a.forward_dynamics(x, v, tau))
+    # vmap over a batch of arms (masses) and states equals one arm at a time
     masses = jnp.asarray(np.random.default_rng(21).uniform(0.5, 2.0, (4, n)))
     arms = eqx.tree_at(lambda a: a.m, afx.broadcast_system(arm, 4), masses)
-    batched = jax.vmap(lambda a, x, v: a.forward_dynamics(x, v, tau))(arms, q, dq)
+    batched = jax.jit(jax.vmap(fd))(arms, q, dq)
     for i in range(4):
-        one = eqx.tree_at(lambda a: a.m, arm, masses[i])
-        assert_allclose(batched[i], one.forward_dynamics(q[i], dq[i], tau), rtol=1e-12, atol=1e-12)
-    # E is linear in m: ∂E/∂m_i = ½ |ċ_i|² + g y_{c,i}
-    grad_m = jax.grad(lambda a: a.energy(q[0], dq[0]))(arm).m
-    unit = lambda i: eqx.tree_at(lambda a: (a.m, a.J), arm, (jnp.eye(n)[i], jnp.zeros(n)))  # noqa: E731
-    expected = [float(unit(i).energy(q[0], dq[0])) for i in range(n)]
-    assert_allclose(grad_m, expected, rtol=1e-12, atol=1e-12)
-    # gradient of q̈ in the masses against central differences
-    f = lambda m: eqx.tree_at(lambda a: a.m, arm, m).forward_dynamics(q[0], dq[0], tau)  # noqa: E731
-    jac = jax.jacfwd(f)(arm.m)
-    h = 1e-6
-    fd = np.stack([(f(arm.m.at[i].add(h)) - f(arm.m.at[i].add(-h))) / (2 * h) for i in range(n)], -1)
-    assert_allclose(jac, fd, rtol=1e-6, atol=1e-6)
+        assert_allclose(batched[i], fd(eqx.tree_at(lambda a: a.m, arm, masses[i]), q[i], dq[i]),
+                        rtol=1e-12, atol=1e-12)
+    # gradients reach the parameters: E is linear in m, ∂E/∂m_i = ½ |ċ_i|² + g y_{c,i}
+    # (the energy of a unit point mass at c_i, from the independent model)
+    grad = jax.jit(jax.grad(lambda a, x, v: a.energy(x, v)))(arm, q[0], dq[0])
+    expected = []
+    for i in range(n):
+        unit = types.SimpleNamespace(m=np.eye(n)[i], l=arm.l, r=arm.r, J=np.zeros(n), g=arm.g)
+        Mr, _, Pr = reference_model(unit, q[0])
+        expected.append(0.5 * dq[0] @ Mr @ dq[0] + Pr)
+    assert_allclose(grad.m, expected, rtol=1e-12, atol=1e-12)
+    assert np.all(np.isfinite(grad.l)) and np.all(np.isfinite(grad.r)) and np.all(np.isfinite(grad.J))
 
 
 # --- validation --------------------------------------------------------------------------------

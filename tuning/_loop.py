@@ -266,7 +266,8 @@ def plot_loss(history, path, *, batch, df_history=None, final_exact=None):
         n = np.arange(1, len(df_history) + 1) * batch
         ax.plot(n, df_history, lw=1.3, color="C1", label="Nelder–Mead, best so far, exact law")
     ax.set_xlabel("simulated trajectories")
-    ax.set_ylabel("training objective J (dimensionless)")
+    ax.set_yscale("log")
+    ax.set_ylabel("training objective J (dimensionless, log scale)")
     ax.set_title("Gain tuning: objective vs simulation budget")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)

@@ -38,7 +38,8 @@ class Tuner(eqx.Module):
     n_steps: int = eqx.field(static=True)
     phi0: float = eqx.field(static=True, default=0.0)
     phi1: float = eqx.field(static=True, default=0.0)
-    min_kept: float = eqx.field(static=True, default=0.5)
+    min_kept: float = eqx.field(static=True, default=0.75)
+    spike_norm: float = eqx.field(static=True, default=1e3)
 
     def __check_init__(self):
         if self.n_steps < 1:
@@ -69,7 +70,7 @@ class Tuner(eqx.Module):
         phi = self.phi(state.step)
         (loss, aux), grads = self.objective.value_and_grad(params, batch, phi)
         grad_norm = optax.global_norm(grads)
-        skip = (aux["grad_kept"] < self.min_kept) | ~jnp.isfinite(grad_norm)
+        skip = (aux["grad_kept"] < self.min_kept) | ~(grad_norm <= self.spike_norm)
         safe_grads = jax.tree_util.tree_map(lambda g: jnp.where(skip, jnp.zeros_like(g), g), grads)
         updates, opt_state = self.optimizer.update(safe_grads, state.opt_state, params)
         new_params = optax.apply_updates(params, updates)
