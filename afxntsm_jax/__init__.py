@@ -22,13 +22,13 @@ from ._fractional import FractionalOperator
 from ._metrics import Metrics
 from ._montecarlo import MonteCarloResult, plot_distributions, run_montecarlo, summarize
 from ._nlink import PAPER_LINKS, PAPER_MASS_RATIO, NLinkArm, default_links, nlink_plant
-from ._nlink_presets import ExponentialReference, nlink_dq0, nlink_q0, nlink_reference, nlink_system
+from ._nlink_presets import nlink_dq0, nlink_q0, nlink_reference, nlink_system
 from ._plant import TwoLinkArm, paper_plant
 from ._presets import (
     CONTROLLERS, PAPER_DQ0, PAPER_GAINS, PAPER_LAMBDA, PAPER_Q0,
     gain_names, gains, make_controller, paper_system, set_gains,
 )
-from ._reference import Disturbance, PaperReference
+from ._reference import Disturbance, ExponentialReference, paper_reference
 from ._scenarios import (
     PARAMETERS as SCENARIO_PARAMETERS, Distribution, ScenarioConfig, load_config as load_scenario_config,
     sample_inputs,

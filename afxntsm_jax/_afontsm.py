@@ -21,9 +21,9 @@ import jax.numpy as jnp
 import equinox as eqx
 
 from ._checks import array_field, check, in_unit_interval, positive
-from ._controllers import AbstractController, ControlOutput, _bound, computed_torque
+from ._controllers import AbstractController, ControlOutput, _bound, adaptation_rates, computed_torque
 from ._fractional import FractionalOperator, _count
-from ._numerics import abs_pow, safe_log_abs, safe_norm, sign
+from ._numerics import abs_pow, safe_log_abs, sign
 
 
 class AFONTSMState(NamedTuple):
@@ -81,9 +81,7 @@ class AFONTSM(AbstractController):
         K = _bound(z.xi_hat, q, dq)
         v = self.k1 * op.derivative(z.x, w, dw) + self.k_s * s + K * sign(s, self.phi)
         u = computed_torque(nominal, q, dq, ddqd - v)
-        ns = safe_norm(s)
-        lam = jnp.stack([self.lambda1, self.lambda2, self.lambda3])
-        dxi = jnp.stack([ns, safe_norm(q) * ns, jnp.sum(dq * dq) * ns]) / lam  # eq. 32
+        dxi = adaptation_rates(s, q, dq, (self.lambda1, self.lambda2, self.lambda3))  # eq. 32
         return ControlOutput(u, AFONTSMState(dxi, op.state_derivative(z.x, w)), s)
 
     def xi_hat(self, z):

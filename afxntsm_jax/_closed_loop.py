@@ -9,7 +9,7 @@ from ._controllers import AbstractController
 from ._faults import ActuatorFault
 from ._numerics import safe_norm, solve_small
 from ._plant import TwoLinkArm
-from ._reference import Disturbance, PaperReference
+from ._reference import Disturbance, ExponentialReference, paper_reference
 
 
 class Outputs(NamedTuple):
@@ -35,7 +35,7 @@ class ClosedLoop(eqx.Module):
     controller: AbstractController
     fault: ActuatorFault
     disturbance: Disturbance
-    reference: PaperReference = PaperReference()
+    reference: ExponentialReference = eqx.field(default_factory=paper_reference)
 
     @property
     def n(self) -> int:

@@ -62,6 +62,12 @@ def _bound(xi, q, dq):
     return xi[0] + xi[1] * safe_norm(q) + xi[2] * jnp.sum(dq * dq)
 
 
+def adaptation_rates(s, q, dq, lam):
+    """dΞ̂/dt = (‖s‖/λ1, ‖q‖‖s‖/λ2, ‖q̇‖²‖s‖/λ3) (eq. 32)."""
+    ns = safe_norm(s)
+    return jnp.stack([ns, safe_norm(q) * ns, jnp.sum(dq * dq) * ns]) / jnp.stack(lam)
+
+
 class AbstractFixedTimeSMC(AbstractController):
     """Surface (eq. 8) and fixed-time reaching-law gains shared by FxNTSM and AFxNTSM.
 
@@ -148,10 +154,7 @@ class AFxNTSM(AbstractFixedTimeSMC):
 
     def __call__(self, t, q, dq, z, ref, nominal):
         u, s = self.law(_bound(z, q, dq), self.phi, q, dq, ref, nominal)
-        ns = safe_norm(s)
-        lam = jnp.stack([self.lambda1, self.lambda2, self.lambda3])
-        dz = jnp.stack([ns, safe_norm(q) * ns, jnp.sum(dq * dq) * ns]) / lam
-        return ControlOutput(u, dz, s)
+        return ControlOutput(u, adaptation_rates(s, q, dq, (self.lambda1, self.lambda2, self.lambda3)), s)
 
     def xi_hat(self, z):
         return z

@@ -107,7 +107,7 @@ def _atomic_write(path, write):
 
 def _manifest(config, n, seed, ctrls, opts, chunk_size, dtype):
     return dict(
-        format=_FORMAT, n=n, seed=seed, chunk_size=chunk_size, scenario=config.to_dict(),
+        format=_FORMAT, n=n, seed=seed, chunk_size=chunk_size, links=config.n_joints, scenario=config.to_dict(),
         controllers={k: gains(c) for k, c in ctrls.items()}, options=dataclasses.asdict(opts),
         dtype=str(np.dtype(dtype)) if dtype is not None else str(np.dtype(float if jax.config.jax_enable_x64 else np.float32)),
     )
@@ -119,6 +119,7 @@ def _check_manifest(out, manifest):
     if os.path.exists(path):
         with open(path) as f:
             old = json.load(f)
+        old.setdefault("links", 2)  # manifests written before n-link arms
         if old != json.loads(text):
             diff = sorted(k for k in set(old) | set(manifest) if old.get(k) != json.loads(text).get(k))
             raise ValueError(f"{out} holds chunks of a different run (differs in: {', '.join(diff)}); "
@@ -167,7 +168,8 @@ def run_montecarlo(
 ):
     """Runs n scenarios of ``seed`` for each controller; returns a `MonteCarloResult`.
 
-    ``controllers``: names in `CONTROLLERS`, all run on the same scenarios.
+    ``controllers``: names in `CONTROLLERS`, all run on the same scenarios, on the arm of
+    ``config.n_joints`` joints (``base``, default as in `scenario_systems`).
     ``gains_override`` ({name: value}) applies to every controller having that
     gain. ``out``: a directory for chunks (resume), ``results.npz`` and
     ``summary.json``; without it nothing is written and nothing resumes.
@@ -182,6 +184,8 @@ def run_montecarlo(
         raise ValueError(f"controller listed twice in {', '.join(names)}")
     if not (isinstance(chunk_size, int) and chunk_size >= 1):
         raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+    if base is not None and base.n != config.n_joints:
+        raise ValueError(f"base has {base.n} joints but the scenario config is for {config.n_joints}")
     ctrls = _controllers(names, dict(gains_override or {}))
     inputs = sample_inputs(config, n, seed)
     cs = min(chunk_size, n)
@@ -252,7 +256,7 @@ def run_montecarlo(
     else:
         head = {k: {name: per[name][k] for name in names} for k in ("n_ok", "n_failed", "status_counts", "metrics")}
     summary = dict(
-        n=n, seed=seed, controllers=list(names), **head, chunk_size=cs,
+        n=n, seed=seed, links=config.n_joints, controllers=list(names), **head, chunk_size=cs,
         wall_s=time.perf_counter() - t_start, devices=jax.device_count(),
         platform=jax.devices()[0].platform, processes=pc,
     )

@@ -27,8 +27,6 @@ fully; larger γ1 = γ2 = 200 shrinks the residual to 1.4e-3 rad, faster
 adaptation (λ = 2) diverges. The defaults stay the paper's.
 """
 
-import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -36,40 +34,7 @@ from ._closed_loop import ClosedLoop
 from ._faults import gain_fault
 from ._nlink import PAPER_MASS_RATIO, default_links, nlink_plant
 from ._presets import PAPER_DQ0, PAPER_Q0, make_controller
-from ._reference import Disturbance
-
-
-class ExponentialReference(eqx.Module):
-    """q_d,i(t) = a_i + b_i e^{−t} + c_i e^{−4t} rad, per joint (the form of the §6 q_d).
-
-    ``a``, ``b``, ``c``: (n,) arrays (gradients and vmap reach them).
-    """
-
-    a: jnp.ndarray = eqx.field(converter=jnp.asarray)
-    b: jnp.ndarray = eqx.field(converter=jnp.asarray)
-    c: jnp.ndarray = eqx.field(converter=jnp.asarray)
-
-    def __check_init__(self):
-        if not (jnp.ndim(self.a) == 1 and jnp.shape(self.b) == jnp.shape(self.a) == jnp.shape(self.c)):
-            raise ValueError(f"reference coefficients a, b, c must all be (n,), got shapes "
-                             f"{jnp.shape(self.a)}, {jnp.shape(self.b)}, {jnp.shape(self.c)}")
-
-    @property
-    def n(self) -> int:
-        return jnp.shape(self.a)[-1]
-
-    def q_d(self, t):
-        return self.a + self.b * jnp.exp(-t) + self.c * jnp.exp(-4 * t)
-
-    def __call__(self, t):
-        """(q_d, q̇_d, q̈_d) at t, each (n,), the derivatives by forward-mode autodiff (jvp)."""
-        one = jnp.ones_like(t)
-
-        def qd_and_dqd(t):
-            return jax.jvp(self.q_d, (t,), (one,))
-
-        (qd, dqd), (_, ddqd) = jax.jvp(qd_and_dqd, (t,), (one,))
-        return qd, dqd, ddqd
+from ._reference import Disturbance, ExponentialReference
 
 
 def _signs(n):

@@ -4,19 +4,21 @@ A `ScenarioConfig` holds one `Distribution` per scenario parameter (`PARAMETERS`
 Scenario i of seed S is drawn from uniforms of its own key, fold_in(fold_in(key(S), i), crc32(name)),
 so it does not depend on the number of scenarios, on chunking, on devices or on
 the other parameters: the first k scenarios of a run of n > k are those of a
-run of k. Parameters and defaults (the paper's Case 2, §6):
+run of k. Parameters and defaults (the paper's Case 2, §6; for n > 2 joints
+the default n-link scenario of `_nlink_presets`), n the number of joints of
+the config (`ScenarioConfig.n_joints`, default 2):
 
 ============  =====  ==========  ==========================================================
 name          shape  default     meaning
 ============  =====  ==========  ==========================================================
-q0            (n,)   (1, 1.5)    initial joint angles q(0), rad
+q0            (n,)   nlink_q0    initial joint angles q(0), rad: (1, 1.5), (1, 1.5, −1.5), …
 dq0           (n,)   0           initial joint rates q̇(0), rad/s
 fault_time    ()     2           fault time t_f, s (``inf``: no fault) (eq. 5)
 fault_joint   ()     2           faulty joint, 1-based: F = gain · u_j on that joint only
 fault_gain    ()     0.7         actuator gain fault (> −1; negative: loss of effectiveness)
 fault_bias    ()     0           constant bias torque on the faulty joint, N·m
 fault_zeta    ()     inf         development rate ζ of f (eq. 5), 1/s (``inf``: abrupt)
-mass_ratio    (2,)   1.25        true / nominal masses (m1/m10, m2/m20) of the arm
+mass_ratio    (n,)   1.25        true / nominal mass of each link (m1/m10, m2/m20, …)
 disturbance   (n,)   1           amplitude a of T_d(t) = a ⊙ (1 − e^{−t}), N·m
 ============  =====  ==========  ==========================================================
 
@@ -40,18 +42,21 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._batch import broadcast_system
-from ._presets import PAPER_Q0, make_controller, paper_system
+from ._nlink import NLinkArm, default_links
+from ._nlink_presets import nlink_q0, nlink_system
+from ._presets import make_controller, paper_system
 
-#: name → (shape, where n is the number of joints: "n" or an int; default; unit/meaning).
+#: name → (shape, where n is the number of joints: "n" or an int; default, or a function of n
+#: giving it; unit/meaning).
 PARAMETERS = {
-    "q0": ("n", PAPER_Q0, "rad"),
+    "q0": ("n", nlink_q0, "rad"),
     "dq0": ("n", 0.0, "rad/s"),
     "fault_time": ((), 2.0, "s"),
     "fault_joint": ((), 2, "1-based joint"),
     "fault_gain": ((), 0.7, "torque per unit u"),
     "fault_bias": ((), 0.0, "N·m"),
     "fault_zeta": ((), math.inf, "1/s"),
-    "mass_ratio": ((2,), 1.25, "true/nominal"),
+    "mass_ratio": ("n", 1.25, "true/nominal"),
     "disturbance": ("n", 1.0, "N·m"),
 }
 
@@ -165,24 +170,34 @@ class Distribution:
 
 @dataclasses.dataclass(frozen=True)
 class ScenarioConfig:
-    """A `Distribution` per name of `PARAMETERS`; missing names take the paper's fixed value."""
+    """A `Distribution` per name of `PARAMETERS` for an arm of ``n_joints`` joints; missing names take
+    the default fixed value (the paper's for 2 joints)."""
 
     dists: tuple  # sorted ((name, Distribution), ...)
+    n_joints: int = 2
 
     @classmethod
-    def from_dict(cls, table: dict | None = None) -> "ScenarioConfig":
+    def from_dict(cls, table: dict | None = None, n_joints: int = 2) -> "ScenarioConfig":
         table = dict(table or {})
         unknown = sorted(set(table) - set(PARAMETERS))
         if unknown:
             raise ValueError(f"unknown scenario parameter(s) {', '.join(unknown)}; "
                              f"known: {', '.join(PARAMETERS)}")
-        dists = {name: Distribution.from_spec(name, table.get(name, default))
-                 for name, (_, default, _) in PARAMETERS.items()}
+        default_links(n_joints)  # validates n_joints: an integer >= 2
+        dists = {}
+        for name, (_, default, _) in PARAMETERS.items():
+            spec = table[name] if name in table else (default(n_joints) if callable(default) else default)
+            dists[name] = d = Distribution.from_spec(name, spec)
+            shape = _shape(name, n_joints)
+            for k, v in d.args:
+                if k not in ("values", "p") and not _broadcasts(np.shape(v), shape):
+                    raise ValueError(f"{name}.{k} must be a scalar or have shape {shape} "
+                                     f"({n_joints} joints), got {list(v)}")
         j = dists["fault_joint"]
         if j.kind in ("uniform", "normal"):
             raise ValueError(f"fault_joint: use dist = \"choice\" (e.g. values = [1, 2]) or a fixed joint, "
                              f"not {j.kind!r}")
-        return cls(tuple(sorted(dists.items())))
+        return cls(tuple(sorted(dists.items())), n_joints)
 
     def __getitem__(self, name) -> Distribution:
         return dict(self.dists)[name]
@@ -191,16 +206,17 @@ class ScenarioConfig:
         """A copy with some parameters given new specs (as in `Distribution.from_spec`)."""
         table = {k: d.to_spec() for k, d in self.dists}
         table.update(specs)
-        return ScenarioConfig.from_dict(table)
+        return ScenarioConfig.from_dict(table, self.n_joints)
 
     def to_dict(self) -> dict:
         return {k: d.to_spec() for k, d in self.dists}
 
 
-def load_config(path) -> tuple[ScenarioConfig, dict]:
+def load_config(path, n_joints: int | None = None) -> tuple[ScenarioConfig, dict]:
     """Reads a Monte Carlo TOML file: ``[scenario.NAME]`` tables and an optional ``[run]`` table.
 
-    Returns (scenario config, run options dict as written in the file).
+    Returns (scenario config for ``n_joints`` joints, default ``[run] links`` or 2; run
+    options dict as written in the file).
     """
     with open(path, "rb") as f:
         try:
@@ -210,7 +226,8 @@ def load_config(path) -> tuple[ScenarioConfig, dict]:
     unknown = sorted(set(doc) - {"run", "scenario"})
     if unknown:
         raise ValueError(f"{path}: unknown table(s) {', '.join(unknown)} (expected [run] and [scenario.NAME])")
-    return ScenarioConfig.from_dict(doc.get("scenario", {})), dict(doc.get("run", {}))
+    run = dict(doc.get("run", {}))
+    return ScenarioConfig.from_dict(doc.get("scenario", {}), run.get("links", 2) if n_joints is None else n_joints), run
 
 
 def parse_sample_flag(item: str) -> tuple[str, Any]:
@@ -232,8 +249,17 @@ def _shape(name, n):
     return (n,) if shape == "n" else shape
 
 
-def sample_inputs(config: ScenarioConfig, n: int, seed: int, *, start: int = 0, n_joints: int = 2) -> dict:
-    """Draws scenarios start … start + n − 1 of ``seed``: {name: NumPy array with leading axis n}.
+def _broadcasts(shape, to) -> bool:
+    """Whether an array of ``shape`` broadcasts to exactly ``to``."""
+    try:
+        return np.broadcast_shapes(shape, to) == to
+    except ValueError:
+        return False
+
+
+def sample_inputs(config: ScenarioConfig, n: int, seed: int, *, start: int = 0) -> dict:
+    """Draws scenarios start … start + n − 1 of ``seed``: {name: NumPy array with leading axis n},
+    per-joint parameters for ``config.n_joints`` joints.
 
     Each draw is checked against the model's admissible range, naming the parameter.
     """
@@ -241,6 +267,7 @@ def sample_inputs(config: ScenarioConfig, n: int, seed: int, *, start: int = 0, 
         raise ValueError(f"n must be a positive integer, got {n!r}")
     if not (isinstance(seed, int) and 0 <= seed < 2**32):
         raise ValueError(f"seed must be an integer in [0, 2**32), got {seed!r}")
+    n_joints = config.n_joints
     layout = tuple((zlib.crc32(name.encode()), int(np.prod(_shape(name, n_joints), dtype=int)))
                    for name, _ in config.dists)
     u = _uniforms(seed, start, n, layout)
@@ -338,25 +365,35 @@ def _check_inputs(x, n_joints, config):
 def scenario_systems(inputs: dict, controller, base=None):
     """(batched `ClosedLoop` with ``system_axis=0``, q0s (B, n), dq0s (B, n)) from sampled inputs.
 
-    ``base`` (default: the §6 Case-2 loop) supplies the nominal model and the
-    reference; its true masses are replaced by ratio × nominal, its fault by
-    F = f(t − t_f)(gain · u_j + bias) on joint j (a one-hot gain vector, eq. 5),
-    its disturbance amplitude by the sample.
+    ``base`` (default: for n = 2 joints the §6 Case-2 loop, for n > 2 `nlink_system`)
+    supplies the nominal model and the reference; its true masses are replaced by
+    ratio × nominal, its fault by F = f(t − t_f)(gain · u_j + bias) on joint j (a
+    one-hot gain vector, eq. 5), its disturbance amplitude by the sample.
     """
     if isinstance(controller, str):
         controller = make_controller(controller)
-    base = paper_system(2, controller) if base is None else eqx.tree_at(lambda s: s.controller, base, controller)
-    B = inputs["q0"].shape[0]
-    n = base.n
+    B, n = inputs["q0"].shape
+    if base is None:
+        base = paper_system(2, controller) if n == 2 else nlink_system(n, controller)
+    else:
+        base = eqx.tree_at(lambda s: s.controller, base, controller)
+    if base.n != n:
+        raise ValueError(f"the scenarios are for {n} joints but the base arm has {base.n}")
     dtype = jnp.result_type(float)
     f = lambda k: jnp.asarray(inputs[k], dtype)  # noqa: E731
     onehot = jax.nn.one_hot(jnp.asarray(inputs["fault_joint"]) - 1, n, dtype=dtype)
     system = broadcast_system(base, B)
     ratio = f("mass_ratio")
-    leaves = lambda s: (s.plant.m1, s.plant.m2, s.fault.t_f, s.fault.zeta, s.fault.gain,  # noqa: E731
+    if isinstance(base.plant, NLinkArm):
+        masses = lambda s: (s.plant.m,)  # noqa: E731
+        mass_values = (system.nominal.m * ratio,)
+    else:  # the closed-form TwoLinkArm
+        masses = lambda s: (s.plant.m1, s.plant.m2)  # noqa: E731
+        mass_values = (system.nominal.m1 * ratio[:, 0], system.nominal.m2 * ratio[:, 1])
+    leaves = lambda s: (*masses(s), s.fault.t_f, s.fault.zeta, s.fault.gain,  # noqa: E731
                         s.fault.bias, s.disturbance.amplitude)
     values = (
-        system.nominal.m1 * ratio[:, 0], system.nominal.m2 * ratio[:, 1], f("fault_time"),
+        *mass_values, f("fault_time"),
         jnp.broadcast_to(f("fault_zeta")[:, None], (B, n)), onehot * f("fault_gain")[:, None],
         onehot * f("fault_bias")[:, None], f("disturbance"),
     )

@@ -7,6 +7,7 @@ stderr.
 
 import argparse
 import importlib
+import os
 import sys
 
 #: Subcommand name → module in afxntsm_jax.commands exposing add_parser(sub) and run(args).
@@ -34,6 +35,22 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def use_all_cpu_cores():
+    """One XLA CPU device per core, so batched commands shard over all of them.
+
+    Must run before JAX starts its backend; leaves an explicit XLA_FLAGS setting alone.
+    """
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={os.cpu_count() or 1}".strip()
+
+
+def run() -> int:
+    """The console script: all CPU cores as devices, then `main`."""
+    use_all_cpu_cores()
+    return main()
+
+
 def main(argv=None) -> int:
     import jax
 
@@ -52,4 +69,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run())

@@ -113,7 +113,7 @@ def _system(controller, cfg: StudyConfig, t_f):
 
 def _initial_states(system, e0):
     """q0 = q_d(0) + e0, q̇0 = q̇_d(0) (so ė(0) = 0)."""
-    qd, dqd, _ = afx.PaperReference()(jnp.asarray(0.0))
+    qd, dqd, _ = afx.paper_reference()(jnp.asarray(0.0))
     return np.asarray(qd) + e0, np.broadcast_to(np.asarray(dqd), e0.shape).copy()
 
 

@@ -122,7 +122,7 @@ def ref(tmp, config):
 
 def _cli_subprocess(args, env_extra=None):
     env = dict(os.environ)
-    env.pop("XLA_FLAGS", None)
+    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=1"  # the CLI would otherwise use every core
     env.update(env_extra or {})
     return subprocess.Popen([sys.executable, "-m", "afxntsm_jax.cli", "montecarlo", *args], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -345,6 +345,8 @@ def test_cli_two_controllers(ref, tmp, capsys):
     (["--n", "4", "--sample", "fault_time=oops"], "--sample fault_time"),
     (["--n", "4", "--set", "k_s=3", "--controller", "afxntsm"], "k_s belong to none"),
     (["--seed", "1"], "number of scenarios is missing"),
+    (["--n", "4", "--links", "1"], "--links must be >= 2, got 1"),
+    (["--n", "4", "--links", "3", "--sample", "q0=[1.0, 1.5]"], "q0.value must be a scalar or have shape (3,)"),
 ])
 def test_cli_bad_input_one_line_error(argv, match, capsys):
     assert cli.main(["montecarlo", *argv, "--json"]) == 2
@@ -353,6 +355,29 @@ def test_cli_bad_input_one_line_error(argv, match, capsys):
     last = err.err.strip().splitlines()[-1]
     assert last.startswith("afxntsm montecarlo: error:") and match in last, err.err
     assert "Traceback" not in err.err
+
+
+def test_cli_three_links(tmp, capsys):
+    """--links 3: the default 3-link arm, per-joint inputs and metrics of length 3, sampled masses reach it."""
+    out = tmp / "links3"
+    rc = cli.main(["montecarlo", "--links", "3", "--n", "4", "--seed", "1", "--t-final", "0.2", "--dt", "2e-3",
+                   "--sample", "mass_ratio={dist = 'uniform', low = 1.0, high = 1.5}", "--out", str(out),
+                   "--no-figures", "--no-progress", "--json"])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["links"] == 3 and summary["n_ok"] == 4
+    assert json.loads((out / "manifest.json").read_text())["links"] == 3
+    with np.load(out / "results.npz") as z:
+        for k in ("input.q0", "input.dq0", "input.mass_ratio", "input.disturbance", "afxntsm.rms",
+                  "afxntsm.max_abs_u", "afxntsm.post_fault_peak"):
+            assert z[k].shape == (4, 3), k
+        assert_allclose(z["input.q0"], np.broadcast_to(afx.nlink_q0(3), (4, 3)), rtol=0, atol=0)
+        ratio = z["input.mass_ratio"]
+    assert np.all((ratio >= 1.0) & (ratio <= 1.5)) and np.unique(ratio).size == 12
+    config = ScenarioConfig.from_dict({"mass_ratio": {"dist": "uniform", "low": 1.0, "high": 1.5}}, 3)
+    system, q0, _ = scenario_systems(sample_inputs(config, 4, 1), "afxntsm")
+    assert_allclose(system.plant.m, system.nominal.m * ratio, rtol=0, atol=0)
+    assert_allclose(system.nominal.m[0], np.array(afx.default_links(3)["m"]) / 1.25, rtol=1e-15, atol=0)
 
 
 @pytest.mark.slow

@@ -100,7 +100,7 @@ def test_two_link_closed_loop_is_the_paper_case_2():
 
 def test_default_reference_and_state_generalise_the_paper():
     t = jnp.asarray([0.0, 0.37, 3.0])
-    both = jax.jit(jax.vmap(lambda t: (afx.nlink_reference(2)(t), afx.PaperReference()(t))))
+    both = jax.jit(jax.vmap(lambda t: (afx.nlink_reference(2)(t), afx.paper_reference()(t))))
     for a, b in zip(*both(t)):
         assert_allclose(a, b, rtol=0, atol=1e-15)
     assert afx.nlink_q0(2) == afx.PAPER_Q0 and afx.nlink_q0(5) == (1.0, 1.5, -1.5, 1.5, -1.5)

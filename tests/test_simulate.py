@@ -96,7 +96,7 @@ def test_gradient_matches_finite_differences(grad_fns, phi):
 
 def test_no_nan_starting_on_reference(grad_fns):
     """e(0) = 0 and ė(0) = 0: s = 0, Π(0) = 0; value and gradient (gains and q0) finite."""
-    qd, dqd, _ = afx.PaperReference()(jnp.asarray(0.0))
+    qd, dqd, _ = afx.paper_reference()(jnp.asarray(0.0))
     _, grad = grad_fns
     val, (gc, gq) = grad(afx.make_controller("afxntsm"), jnp.stack([qd, qd]), jnp.stack([dqd, dqd]))
     leaves = [val, gq] + jax.tree_util.tree_leaves(gc)

@@ -210,3 +210,21 @@ def test_cli_tune_rejects_existing_checkpoint_and_bad_values(tmp_path):
     (tmp_path / "x" / "checkpoint.npz").write_bytes(b"")
     assert cli.main(["tune", "--out", str(tmp_path / "x"), "--steps", "1"]) == 2
     assert cli.main(["tune", "--out", str(tmp_path / "y"), "--batch", "0"]) == 2
+
+
+def test_cli_tune_three_links(tmp_path, capsys):
+    """--links 3 tunes on the default 3-link arm: per-joint held-out RMS of length 3, links in the checkpoint."""
+    from afxntsm_jax import cli
+
+    setting = ["--train-t-final", "0.2", "--train-dt", "5e-3", "--heldout-t-final", "0.2", "--heldout-dt", "5e-3"]
+    rc = cli.main(["tune", "--links", "3", "--steps", "2", "--batch", "2", "--pool", "2", "--heldout-batch", "2",
+                   *setting, "--quiet", "--json", "--out", str(tmp_path / "t")])
+    assert rc == 0
+    res = json.loads(capsys.readouterr().out)
+    for h in res["heldout"].values():
+        assert len(h["rms_per_joint"]) == 3 and h["n_failed"] == 0
+    assert np.all(np.isfinite(res["train_loss"]))
+    with np.load(tmp_path / "t" / "checkpoint.npz") as z:
+        assert json.loads(str(z["meta"]))["config"]["links"] == 3
+    assert cli.main(["tune", "--links", "1", "--out", str(tmp_path / "u")]) == 2
+    assert "--links must be an integer >= 2, got 1" in capsys.readouterr().err

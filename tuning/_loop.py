@@ -1,7 +1,8 @@
 """The outer tuning loop: I/O only — progress, atomic checkpoints, exact resume, history, plots, evaluation.
 
-Training: Case-2 closed loop (fault F = (0, 0.7 u2), abrupt), a pool of
-scenarios (initial states spread around the paper's q(0), fault times spread),
+Training: Case-2 closed loop (fault F = (0, 0.7 u2), abrupt; with ``links`` N > 2
+the default N-link loop `afx.nlink_system`, fault on joint 2 alike), a pool of
+scenarios (initial states spread around the default q(0), fault times spread),
 a fresh minibatch of B of them at every step (drawn from the seed and the step),
 at a cheaper setting (default T = 4 s, dt = 2e-3 s), with the
 smoothed sign s/(|s| + φ), φ annealed from φ0 to φ1. Evaluation:
@@ -44,6 +45,7 @@ class TuneConfig:
     """Everything that defines a tuning run (a resumed run must have the same)."""
 
     controller: str = "afxntsm"
+    links: int = 2
     steps: int = 300
     batch: int = 16
     pool: int = 64
@@ -69,6 +71,8 @@ class TuneConfig:
     def __post_init__(self):
         if self.controller not in TUNED:
             raise ValueError(f"--controller must be one of {', '.join(TUNED)}, got {self.controller!r}")
+        if not (isinstance(self.links, int) and self.links >= 2):
+            raise ValueError(f"--links must be an integer >= 2, got {self.links!r}")
         for name in ("steps", "batch", "pool", "checkpoint_every", "heldout_batch"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -93,12 +97,14 @@ class Setup:
     def __init__(self, cfg: TuneConfig):
         self.cfg = cfg
         controller = afx.make_controller(cfg.controller)
-        self.system = afx.paper_system(2, controller)  # Case-2 fault; t_f set per scenario
+        n = cfg.links  # Case-2 fault (on joint 2); t_f set per scenario
+        self.system = afx.paper_system(2, controller) if n == 2 else afx.nlink_system(n, controller)
         self.initial_gains = {k: v for k, v in afx.gains(controller).items() if k in TUNED[cfg.controller]}
         self.space = GainSpace.from_gains(self.initial_gains, TUNED[cfg.controller])
         self.x0 = self.space.to_params(self.initial_gains)
         self.key = jax.random.PRNGKey(cfg.seed)
-        spread = dict(q0_spread=cfg.q0_spread, dq0_spread=cfg.dq0_spread, t_f_range=(cfg.t_f_min, cfg.t_f_max))
+        spread = dict(q0=afx.nlink_q0(n), q0_spread=cfg.q0_spread, dq0_spread=cfg.dq0_spread,
+                      t_f_range=(cfg.t_f_min, cfg.t_f_max))
         pool = make_scenarios(jax.random.fold_in(self.key, 0), cfg.pool, **spread)
         heldout = make_scenarios(jax.random.fold_in(self.key, 1), cfg.heldout_batch, **spread)
         train_opts = afx.SimOptions(t1=cfg.train_t1, dt=cfg.train_dt, divergence_bound=cfg.divergence_bound)

@@ -7,8 +7,6 @@ import sys
 import jax.numpy as jnp
 import numpy as np
 
-import afxntsm_jax as afx
-
 
 def add_set_option(p):
     p.add_argument(

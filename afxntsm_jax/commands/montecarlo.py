@@ -9,7 +9,7 @@ import afxntsm_jax as afx
 from ._common import add_set_option, parse_sets, print_json
 
 #: [run] keys of a config file (CLI flags override them) and their defaults.
-RUN_KEYS = dict(n=None, seed=0, controller="afxntsm", t_final=10.0, dt=1e-3, epsilon=1e-3,
+RUN_KEYS = dict(n=None, seed=0, controller="afxntsm", links=2, t_final=10.0, dt=1e-3, epsilon=1e-3,
                 chunk_size=1024, dtype="float64", gains={})
 
 
@@ -27,6 +27,9 @@ def add_parser(sub):
                    "'{dist = \"uniform\", low = 1, high = 3}'; repeatable, overrides --config")
     p.add_argument("--controller", metavar="C[,C2,...]",
                    help="comma-separated controllers, same scenarios for each: " + ", ".join(afx.CONTROLLERS))
+    p.add_argument("--links", type=int, metavar="N",
+                   help="number of links N >= 2 (default 2, or [run] links: the paper's closed-form arm; N > 2: "
+                   "the default N-link arm of afxntsm_jax._nlink_presets)")
     p.add_argument("--out", metavar="DIR", help="output directory (chunks/, results.npz, summary.json, "
                    "cdf.png, hist.png); an interrupted run given the same DIR resumes")
     p.add_argument("--t-final", type=float, help="horizon T, s (default 10)")
@@ -51,12 +54,15 @@ def resolve(args):
     """(scenario config, run options) from defaults, then --config, then flags."""
     from afxntsm_jax._scenarios import ScenarioConfig, load_config, parse_sample_flag
 
-    config, run_opts = (load_config(args.config) if args.config else (ScenarioConfig.from_dict(), {}))
+    if args.links is not None and args.links < 2:
+        raise ValueError(f"--links must be >= 2, got {args.links}")
+    config, run_opts = (load_config(args.config, args.links) if args.config
+                        else (ScenarioConfig.from_dict(n_joints=args.links or 2), {}))
     unknown = sorted(set(run_opts) - set(RUN_KEYS))
     if unknown:
         raise ValueError(f"{args.config}: unknown [run] key(s) {', '.join(unknown)}; known: {', '.join(RUN_KEYS)}")
     opts = {**RUN_KEYS, **run_opts}
-    for key in ("n", "seed", "controller", "t_final", "dt", "epsilon", "chunk_size", "dtype"):
+    for key in ("n", "seed", "controller", "links", "t_final", "dt", "epsilon", "chunk_size", "dtype"):
         if getattr(args, key) is not None:
             opts[key] = getattr(args, key)
     opts["gains"] = {**dict(opts["gains"]), **parse_sets(args.gains)}
@@ -99,8 +105,8 @@ def run(args):
     opts = afx.SimOptions(t1=float(o["t_final"]), dt=float(o["dt"]), epsilon=float(o["epsilon"]))
     opts.n_steps  # validates t_final / dt
     names = o["controller"]
-    print(f"monte carlo: {o['n']} scenarios × {', '.join(names)}, seed {o['seed']}, {opts.t1:g} s at "
-          f"dt = {opts.dt:g} s, {jax.local_device_count()} local device(s), process "
+    print(f"monte carlo: {o['n']} scenarios × {', '.join(names)}, {config.n_joints}-link arm, seed {o['seed']}, "
+          f"{opts.t1:g} s at dt = {opts.dt:g} s, {jax.local_device_count()} local device(s), process "
           f"{jax.process_index() + 1}/{jax.process_count()}", file=sys.stderr)
     result = run_montecarlo(
         config, o["n"], o["seed"], names, opts, out=args.out, chunk_size=o["chunk_size"],

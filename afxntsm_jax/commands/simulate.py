@@ -119,5 +119,7 @@ def run(args):
     else:
         rms = ", ".join(f"e{i + 1} = {v:.5f} rad" for i, v in enumerate(out["rms"]))
         peak = ", ".join(f"{v:.1f}" for v in out["max_abs_u"])
-        print(f"status {sol.status}: RMS {rms}; max |u| = {peak} N·m; settling time {m['settling_time']} s")
+        ts = m["settling_time"]
+        settled = f"settling time {ts:.3f} s" if ts is not None else "not settled within the horizon"
+        print(f"status {sol.status}: RMS {rms}; max |u| = {peak} N·m; {settled}")
     return 0 if sol.status == "ok" else 1

@@ -18,6 +18,9 @@ def add_parser(sub):
     p.add_argument("--out", required=True, metavar="DIR", help="output folder: checkpoint, history, plots, result")
     p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
     p.add_argument("--controller", choices=("afxntsm", "fxntsm"), default="afxntsm")
+    p.add_argument("--links", type=int, default=2, metavar="N",
+                   help="number of links N >= 2 (default 2: the paper's closed-form arm; N > 2: the default "
+                   "N-link arm of afxntsm_jax._nlink_presets)")
     p.add_argument("--lr", type=float, default=0.05, help="adam learning rate (default 0.05)")
     p.add_argument("--checkpoint-every", type=int, default=10, metavar="K", help="checkpoint every K steps")
     p.add_argument("--train-t-final", type=float, default=4.0, help="training horizon, s (default 4)")
@@ -38,7 +41,8 @@ def run(args):
     from tuning import TuneConfig, tune
 
     cfg = TuneConfig(
-        controller=args.controller, steps=args.steps, batch=args.batch, pool=args.pool, seed=args.seed, learning_rate=args.lr,
+        controller=args.controller, links=args.links, steps=args.steps, batch=args.batch, pool=args.pool,
+        seed=args.seed, learning_rate=args.lr,
         phi0=args.phi0, phi1=args.phi1, train_t1=args.train_t_final, train_dt=args.train_dt,
         heldout_batch=args.heldout_batch, heldout_t1=args.heldout_t_final, heldout_dt=args.heldout_dt,
         checkpoint_every=args.checkpoint_every,
