@@ -22,7 +22,7 @@ from ._fractional import FractionalOperator
 from ._metrics import Metrics
 from ._montecarlo import MonteCarloResult, plot_distributions, run_montecarlo, summarize
 from ._nlink import PAPER_LINKS, PAPER_MASS_RATIO, NLinkArm, default_links, nlink_plant
-from ._nlink_presets import nlink_dq0, nlink_q0, nlink_reference, nlink_system
+from ._nlink_presets import arm_system, nlink_dq0, nlink_q0, nlink_reference, nlink_system
 from ._plant import TwoLinkArm, paper_plant
 from ._presets import (
     CONTROLLERS, PAPER_DQ0, PAPER_GAINS, PAPER_LAMBDA, PAPER_Q0,

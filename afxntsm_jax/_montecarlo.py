@@ -24,6 +24,7 @@ import jax
 import numpy as np
 
 from ._batch import simulate_batch
+from ._io import atomic_write
 from ._metrics import Metrics
 from ._presets import gain_names, gains, make_controller
 from ._scenarios import ScenarioConfig, sample_inputs, scenario_systems
@@ -96,15 +97,6 @@ def _controllers(names, overrides):
     return ctrls
 
 
-def _atomic_write(path, write):
-    tmp = f"{path}.{os.getpid()}.tmp"
-    with open(tmp, "wb") as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def _manifest(config, n, seed, ctrls, opts, chunk_size, dtype):
     return dict(
         format=_FORMAT, n=n, seed=seed, chunk_size=chunk_size, links=config.n_joints, scenario=config.to_dict(),
@@ -125,7 +117,7 @@ def _check_manifest(out, manifest):
             raise ValueError(f"{out} holds chunks of a different run (differs in: {', '.join(diff)}); "
                              f"use another output directory or delete {out}")
     else:
-        _atomic_write(path, lambda f: f.write(text.encode()))
+        atomic_write(path, lambda f: f.write(text.encode()))
 
 
 def _load_chunk(path, size):
@@ -139,7 +131,7 @@ def _load_chunk(path, size):
 
 
 def _save_chunk(path, metrics, status):
-    _atomic_write(path, lambda f: np.savez(f, status=status, **metrics._asdict()))
+    atomic_write(path, lambda f: np.savez(f, status=status, **metrics._asdict()))
 
 
 def _run_chunk(inputs, sl, padded, controller, base, opts, dtype):
@@ -276,9 +268,9 @@ def save_results(result: MonteCarloResult, out):
         arrays.update({f"{name}.{k}": v for k, v in result.metrics[name]._asdict().items()})
         arrays[f"{name}.status"] = result.status[name]
     os.makedirs(out, exist_ok=True)
-    _atomic_write(os.path.join(out, "results.npz"), lambda f: np.savez(f, **arrays))
+    atomic_write(os.path.join(out, "results.npz"), lambda f: np.savez(f, **arrays))
     text = json.dumps(result.summary, indent=2, allow_nan=False) + "\n"  # stats hold no NaN/inf
-    _atomic_write(os.path.join(out, "summary.json"), lambda f: f.write(text.encode()))
+    atomic_write(os.path.join(out, "summary.json"), lambda f: f.write(text.encode()))
 
 
 def plot_distributions(result: MonteCarloResult, out) -> list:

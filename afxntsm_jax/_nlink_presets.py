@@ -33,7 +33,7 @@ import numpy as np
 from ._closed_loop import ClosedLoop
 from ._faults import gain_fault
 from ._nlink import PAPER_MASS_RATIO, default_links, nlink_plant
-from ._presets import PAPER_DQ0, PAPER_Q0, make_controller
+from ._presets import PAPER_DQ0, PAPER_Q0, make_controller, paper_system
 from ._reference import Disturbance, ExponentialReference
 
 
@@ -86,3 +86,11 @@ def nlink_system(n: int, controller=None, fault=None, *, mass_ratio=PAPER_MASS_R
             raise ValueError(f"{name} must be for {n} joints, got shape {got}")
     return ClosedLoop(plant=plant, nominal=nominal, controller=controller, fault=fault,
                       disturbance=Disturbance(amp), reference=reference)
+
+
+def arm_system(n: int, controller=None, fault=None) -> ClosedLoop:
+    """The default closed loop for an n-joint arm: the §6 Case-2 loop on the closed-form
+    `TwoLinkArm` for n = 2, `nlink_system` (autodiff arm) for n > 2."""
+    if n == 2:
+        return paper_system(2, controller, fault=fault)
+    return nlink_system(n, controller, fault)

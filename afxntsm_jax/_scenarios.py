@@ -4,9 +4,8 @@ A `ScenarioConfig` holds one `Distribution` per scenario parameter (`PARAMETERS`
 Scenario i of seed S is drawn from uniforms of its own key, fold_in(fold_in(key(S), i), crc32(name)),
 so it does not depend on the number of scenarios, on chunking, on devices or on
 the other parameters: the first k scenarios of a run of n > k are those of a
-run of k. Parameters and defaults (the paper's Case 2, §6; for n > 2 joints
-the default n-link scenario of `_nlink_presets`), n the number of joints of
-the config (`ScenarioConfig.n_joints`, default 2):
+run of k. Parameters and defaults for an arm of n joints (`ScenarioConfig.n_joints`,
+default 2: the paper's Case 2, §6; n > 2: the default scenario of `_nlink_presets`):
 
 ============  =====  ==========  ==========================================================
 name          shape  default     meaning
@@ -43,8 +42,8 @@ import numpy as np
 
 from ._batch import broadcast_system
 from ._nlink import NLinkArm, default_links
-from ._nlink_presets import nlink_q0, nlink_system
-from ._presets import make_controller, paper_system
+from ._nlink_presets import arm_system, nlink_q0
+from ._presets import make_controller
 
 #: name → (shape, where n is the number of joints: "n" or an int; default, or a function of n
 #: giving it; unit/meaning).
@@ -374,7 +373,7 @@ def scenario_systems(inputs: dict, controller, base=None):
         controller = make_controller(controller)
     B, n = inputs["q0"].shape
     if base is None:
-        base = paper_system(2, controller) if n == 2 else nlink_system(n, controller)
+        base = arm_system(n, controller)
     else:
         base = eqx.tree_at(lambda s: s.controller, base, controller)
     if base.n != n:

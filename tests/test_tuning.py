@@ -212,19 +212,20 @@ def test_cli_tune_rejects_existing_checkpoint_and_bad_values(tmp_path):
     assert cli.main(["tune", "--out", str(tmp_path / "y"), "--batch", "0"]) == 2
 
 
-def test_cli_tune_three_links(tmp_path, capsys):
-    """--links 3 tunes on the default 3-link arm: per-joint held-out RMS of length 3, links in the checkpoint."""
+def test_tune_three_links(capsys):
+    """links = 3: the default 3-link loop, 3-joint scenarios around its q(0), per-joint metrics of length 3
+    (no optimiser step: compiling the N = 3 gradient takes ~1 min on this machine)."""
     from afxntsm_jax import cli
 
-    setting = ["--train-t-final", "0.2", "--train-dt", "5e-3", "--heldout-t-final", "0.2", "--heldout-dt", "5e-3"]
-    rc = cli.main(["tune", "--links", "3", "--steps", "2", "--batch", "2", "--pool", "2", "--heldout-batch", "2",
-                   *setting, "--quiet", "--json", "--out", str(tmp_path / "t")])
-    assert rc == 0
-    res = json.loads(capsys.readouterr().out)
-    for h in res["heldout"].values():
-        assert len(h["rms_per_joint"]) == 3 and h["n_failed"] == 0
-    assert np.all(np.isfinite(res["train_loss"]))
-    with np.load(tmp_path / "t" / "checkpoint.npz") as z:
-        assert json.loads(str(z["meta"]))["config"]["links"] == 3
-    assert cli.main(["tune", "--links", "1", "--out", str(tmp_path / "u")]) == 2
+    cfg = tuning.TuneConfig(links=3, steps=2, batch=2, pool=2, heldout_batch=2, train_t1=0.2, train_dt=5e-3)
+    setup = tuning.Setup(cfg)
+    assert isinstance(setup.system.plant, afx.NLinkArm) and setup.system.n == 3
+    for batch in (setup.pool, setup.heldout_raw):
+        assert batch.q0.shape == (2, 3) and batch.dq0.shape == (2, 3)
+        assert_allclose(batch.q0, np.broadcast_to(afx.nlink_q0(3), (2, 3)), rtol=0, atol=cfg.q0_spread)
+    assert np.all(np.isfinite(setup.pool.ref)) and np.all(np.asarray(setup.pool.ref) > 0)
+    metrics, status = eqx.filter_jit(lambda o, x, b: o.metrics(x, b, 0.0))(setup.objective, setup.x0, setup.train_batch)
+    assert metrics.rms.shape == (2, 3) and np.all(np.asarray(status) == 0) and np.all(np.isfinite(metrics.rms))
+    assert cfg.to_json()["links"] == 3 and tuning.TuneConfig.from_json(json.loads(json.dumps(cfg.to_json()))) == cfg
+    assert cli.main(["tune", "--links", "1", "--out", "unused"]) == 2
     assert "--links must be an integer >= 2, got 1" in capsys.readouterr().err

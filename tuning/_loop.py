@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import afxntsm_jax as afx
+from afxntsm_jax._io import atomic_write
 
 from ._baseline import nelder_mead
 from ._bijections import TUNED, GainSpace
@@ -98,7 +99,7 @@ class Setup:
         self.cfg = cfg
         controller = afx.make_controller(cfg.controller)
         n = cfg.links  # Case-2 fault (on joint 2); t_f set per scenario
-        self.system = afx.paper_system(2, controller) if n == 2 else afx.nlink_system(n, controller)
+        self.system = afx.arm_system(n, controller)
         self.initial_gains = {k: v for k, v in afx.gains(controller).items() if k in TUNED[cfg.controller]}
         self.space = GainSpace.from_gains(self.initial_gains, TUNED[cfg.controller])
         self.x0 = self.space.to_params(self.initial_gains)
@@ -141,15 +142,6 @@ def _metrics(objective, params, batch):
     return objective.metrics(params, batch, 0.0)
 
 
-def _write_atomic(path, write):
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "wb") as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def save_checkpoint(out_dir, cfg, params, state, history):
     leaves = jax.tree_util.tree_leaves(state)
     arrays = {f"x_{k}": np.asarray(v) for k, v in params.items()}
@@ -159,7 +151,7 @@ def save_checkpoint(out_dir, cfg, params, state, history):
     def write(f):
         np.savez(f, meta=np.asarray(meta), **arrays)
 
-    _write_atomic(os.path.join(out_dir, CHECKPOINT), write)
+    atomic_write(os.path.join(out_dir, CHECKPOINT), write)
 
 
 def load_checkpoint(path, setup: Setup):
@@ -177,14 +169,14 @@ def load_checkpoint(path, setup: Setup):
 
 
 def write_history(out_dir, history):
-    _write_atomic(os.path.join(out_dir, "history.json"), lambda f: f.write(json.dumps(history, indent=1).encode()))
+    atomic_write(os.path.join(out_dir, "history.json"), lambda f: f.write(json.dumps(history, indent=1).encode()))
     if not history:
         return
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(history[0]))
     w.writeheader()
     w.writerows(history)
-    _write_atomic(os.path.join(out_dir, "history.csv"), lambda f: f.write(buf.getvalue().encode()))
+    atomic_write(os.path.join(out_dir, "history.csv"), lambda f: f.write(buf.getvalue().encode()))
 
 
 def _row(k, params, metrics, space):
@@ -338,6 +330,6 @@ def tune(cfg: TuneConfig, out_dir, *, resume=False, progress=True, evaluate=True
     plot_gains(history, result["tuned_gains"], setup.initial_gains, os.path.join(out_dir, "gains.png"))
     result["config"] = cfg.to_json()
     result["wall_time_s"] = time.time() - t_start
-    _write_atomic(os.path.join(out_dir, "result.json"),
+    atomic_write(os.path.join(out_dir, "result.json"),
                   lambda f: f.write(json.dumps(result, indent=2, allow_nan=True).encode()))
     return result

@@ -68,7 +68,7 @@ def scenario(args) -> dict:
 
 
 def build(cfg, gains_override):
-    """(system, controller) from a resolved configuration."""
+    """The closed loop of a resolved configuration."""
     controller = afx.make_controller(cfg["controller"], **gains_override)
     n = cfg["links"]
     if cfg["fault"]:
@@ -82,9 +82,7 @@ def build(cfg, gains_override):
         )
     else:
         fault = afx.no_fault(n)
-    if n == 2:
-        return afx.paper_system(controller=controller, fault=fault)
-    return afx.nlink_system(n, controller=controller, fault=fault)
+    return afx.arm_system(n, controller, fault)
 
 
 def run(args):
