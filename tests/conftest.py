@@ -9,3 +9,15 @@ jax.config.update("jax_enable_x64", True)
 def assert_allclose(actual, desired, *, rtol, atol, err_msg=""):
     """np.testing.assert_allclose with tolerances that must be stated."""
     np.testing.assert_allclose(np.asarray(actual), np.asarray(desired), rtol=rtol, atol=atol, err_msg=err_msg)
+
+
+def run_cli(capsys, *argv):
+    """`afxntsm ARGV…` in-process: (exit code, stdout, stderr); argparse exits become codes."""
+    from afxntsm_jax.cli import main
+
+    try:
+        code = main(list(argv))
+    except SystemExit as exc:
+        code = exc.code
+    out, err = capsys.readouterr()
+    return code, out, err

@@ -18,9 +18,8 @@ import numpy as np
 import pytest
 
 import afxntsm_jax as afx
-from afxntsm_jax.cli import main
 
-from conftest import assert_allclose
+from conftest import assert_allclose, run_cli
 
 
 def random_states(n, k, seed=0, speed=3.0):
@@ -271,15 +270,6 @@ def test_bad_presets_are_named():
 
 
 # --- CLI: afxntsm simulate --links N -----------------------------------------------------------
-
-
-def run_cli(capsys, *argv):
-    try:
-        code = main(list(argv))
-    except SystemExit as exc:  # argparse errors
-        code = exc.code
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def test_cli_links_json_lists_have_length_n(capsys):
