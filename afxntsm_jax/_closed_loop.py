@@ -35,7 +35,7 @@ class ClosedLoop(eqx.Module):
     controller: AbstractController
     fault: ActuatorFault
     disturbance: Disturbance
-    reference: ExponentialReference = eqx.field(default_factory=paper_reference)
+    reference: ExponentialReference = paper_reference()
 
     @property
     def n(self) -> int:

@@ -47,7 +47,7 @@ def nlink_reference(n: int) -> ExponentialReference:
     default_links(n)  # validates n
     s = _signs(n)
     coef = np.array([(1.45, -1.4, 0.6)] + [(1.25, 1.0, -0.5)] * (n - 1)) * s[:, None]
-    return ExponentialReference(*(jnp.asarray(coef[:, k]) for k in range(3)))
+    return ExponentialReference(*coef.T)
 
 
 def nlink_q0(n: int) -> tuple:

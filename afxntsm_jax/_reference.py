@@ -3,29 +3,37 @@
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
+
+
+def _coefficients(v) -> tuple:
+    return tuple(float(x) for x in np.ravel(np.asarray(v, dtype=float)))
 
 
 class ExponentialReference(eqx.Module):
     """q_d,i(t) = a_i + b_i e^{−t} + c_i e^{−4t} rad, per joint (the form of the §6 q_d).
 
-    ``a``, ``b``, ``c``: (n,) arrays (gradients and vmap reach them).
+    ``a``, ``b``, ``c``: n coefficients each. They are static (compile-time
+    constants in the dtype of t), so a batch built by `broadcast_system` shares one
+    reference instead of recomputing it for every member.
     """
 
-    a: jnp.ndarray = eqx.field(converter=jnp.asarray)
-    b: jnp.ndarray = eqx.field(converter=jnp.asarray)
-    c: jnp.ndarray = eqx.field(converter=jnp.asarray)
+    a: tuple = eqx.field(static=True, converter=_coefficients)
+    b: tuple = eqx.field(static=True, converter=_coefficients)
+    c: tuple = eqx.field(static=True, converter=_coefficients)
 
     def __check_init__(self):
-        if not (jnp.ndim(self.a) == 1 and jnp.shape(self.b) == jnp.shape(self.a) == jnp.shape(self.c)):
-            raise ValueError(f"reference coefficients a, b, c must all be (n,), got shapes "
-                             f"{jnp.shape(self.a)}, {jnp.shape(self.b)}, {jnp.shape(self.c)}")
+        if not (len(self.a) == len(self.b) == len(self.c) >= 1):
+            raise ValueError(f"reference coefficients a, b, c must all have n entries, got "
+                             f"{len(self.a)}, {len(self.b)}, {len(self.c)}")
 
     @property
     def n(self) -> int:
-        return jnp.shape(self.a)[-1]
+        return len(self.a)
 
     def q_d(self, t):
-        return self.a + self.b * jnp.exp(-t) + self.c * jnp.exp(-4 * t)
+        a, b, c = (jnp.asarray(v, jnp.result_type(t)) for v in (self.a, self.b, self.c))
+        return a + b * jnp.exp(-t) + c * jnp.exp(-4 * t)
 
     def __call__(self, t):
         """(q_d, q̇_d, q̈_d) at t, each (n,), the derivatives by forward-mode autodiff (jvp)."""
@@ -40,7 +48,7 @@ class ExponentialReference(eqx.Module):
 
 def paper_reference() -> ExponentialReference:
     """The §6 trajectory q_d(t) = (1.45 − 1.4e^{−t} + 0.6e^{−4t}, 1.25 + e^{−t} − 0.5e^{−4t}) rad."""
-    return ExponentialReference(a=jnp.array([1.45, 1.25]), b=jnp.array([-1.4, 1.0]), c=jnp.array([0.6, -0.5]))
+    return ExponentialReference(a=(1.45, 1.25), b=(-1.4, 1.0), c=(0.6, -0.5))
 
 
 class Disturbance(eqx.Module):

@@ -107,9 +107,10 @@ def test_default_reference_and_state_generalise_the_paper():
     t = 0.6
     qd, dqd, ddqd = jax.jit(lambda t: ref(t))(jnp.asarray(t))
     e1, e4 = np.exp(-t), np.exp(-4 * t)
-    assert_allclose(qd, ref.a + ref.b * e1 + ref.c * e4, rtol=0, atol=1e-15)
-    assert_allclose(dqd, -ref.b * e1 - 4 * ref.c * e4, rtol=0, atol=1e-14)
-    assert_allclose(ddqd, ref.b * e1 + 16 * ref.c * e4, rtol=0, atol=1e-14)
+    a, b, c = (np.asarray(v) for v in (ref.a, ref.b, ref.c))
+    assert_allclose(qd, a + b * e1 + c * e4, rtol=0, atol=1e-15)
+    assert_allclose(dqd, -b * e1 - 4 * c * e4, rtol=0, atol=1e-14)
+    assert_allclose(ddqd, b * e1 + 16 * c * e4, rtol=0, atol=1e-14)
     assert_allclose(ref.a, [1.45, 1.25, -1.25, 1.25], rtol=0, atol=0)
 
 
