@@ -1,5 +1,6 @@
 """Batched simulation: vmap of `rollout`, in chunks, sharded over local devices (SPEC §4)."""
 
+import dataclasses
 import sys
 from typing import NamedTuple
 
@@ -60,6 +61,10 @@ def _take(tree, sl, pad):
     return jax.tree_util.tree_map(f, tree)
 
 
+#: Members per device from which `simulate_batch` scalarises the step by default (SimOptions.scalarize).
+SCALARIZE_MIN_BATCH = 128
+
+
 def simulate_batch(
     system,
     q0,
@@ -92,6 +97,8 @@ def simulate_batch(
     nd = len(devices)
     cs = max(1, min(chunk_size, B))
     cs = -(-cs // nd) * nd
+    if opts.scalarize is None:  # SIMD over members pays once each device has a few vectors' worth
+        opts = dataclasses.replace(opts, scalarize=cs // nd >= SCALARIZE_MIN_BATCH)
     sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch")) if nd > 1 else None
 
     starts = range(0, B, cs)

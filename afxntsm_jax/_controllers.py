@@ -72,7 +72,10 @@ class AbstractFixedTimeSMC(AbstractController):
     """Surface (eq. 8) and fixed-time reaching-law gains shared by FxNTSM and AFxNTSM.
 
     ``phi`` > 0 replaces sign(s) by s / (|s| + φ) (boundary layer, SPEC §3);
-    φ = 0, the default, is the exact law.
+    φ = 0, the default, is the exact law. ``grad_floor`` δ > 0 changes only
+    derivatives: |e_i|, |s_i| ≤ δ pass none through the fractional powers, whose
+    derivatives ∝ |e|^{η1−2}, |s|^{γ10−1} are unbounded at 0 (`safe_log_abs`);
+    the tuner trains the exact law with this surrogate gradient (SPEC §8).
     """
 
     theta1: jnp.ndarray = array_field()
@@ -99,8 +102,8 @@ class AbstractFixedTimeSMC(AbstractController):
         """u = −M0 (Ω + θ1 Π ė + θ2 η2 |e|^{η2−1} ė + K sign(s)
         + γ1 sig^{γ10}(s) + γ2 sig^{γ20}(s)) (eqs. 17–19 and 31); returns (u, s)."""
         qd, dqd, ddqd = ref
-        s, ds_minus_dde = self.surface(q - qd, dq - dqd)
-        la = safe_log_abs(s)  # one log|s| for both powers
+        s, ds_minus_dde = self.surface(q - qd, dq - dqd, self.grad_floor)
+        la = safe_log_abs(s, self.grad_floor)  # one log|s| for both powers
         powers = self.gamma1 * abs_pow(s, self.gamma10, la) + self.gamma2 * abs_pow(s, self.gamma20, la)
         v = ds_minus_dde + K * sign(s, phi) + powers * jnp.sign(s)
         return computed_torque(nominal, q, dq, ddqd - v), s
@@ -113,11 +116,11 @@ class FxNTSM(AbstractFixedTimeSMC):
     Xi2: jnp.ndarray = array_field()
     Xi3: jnp.ndarray = array_field()
     phi: jnp.ndarray = array_field(default=0.0)
+    grad_floor: jnp.ndarray = array_field(default=0.0)
 
     def __check_init__(self):
-        for name in ("Xi1", "Xi2", "Xi3"):
+        for name in ("Xi1", "Xi2", "Xi3", "phi", "grad_floor"):
             check(name, getattr(self, name), lambda v: v >= 0, f"{name} >= 0")
-        check("phi", self.phi, lambda v: v >= 0, "phi >= 0")
 
     def init_state(self, n):
         return jnp.zeros(0)
@@ -143,11 +146,13 @@ class AFxNTSM(AbstractFixedTimeSMC):
     lambda2: jnp.ndarray = array_field()
     lambda3: jnp.ndarray = array_field()
     phi: jnp.ndarray = array_field(default=0.0)
+    grad_floor: jnp.ndarray = array_field(default=0.0)
 
     def __check_init__(self):
         for name in ("lambda1", "lambda2", "lambda3"):
             positive(name, getattr(self, name))
-        check("phi", self.phi, lambda v: v >= 0, "phi >= 0")
+        for name in ("phi", "grad_floor"):
+            check(name, getattr(self, name), lambda v: v >= 0, f"{name} >= 0")
 
     def init_state(self, n):
         return jnp.zeros(3)

@@ -6,19 +6,26 @@ argument, so its (discarded) derivative cannot be NaN.
 """
 
 import jax.numpy as jnp
+from jax import lax
 import jax.scipy.linalg as jsl
 
 
-def safe_log_abs(x):
+
+def safe_log_abs(x, grad_floor=0.0):
     """(log max(|x|, x_min), x ≠ 0): the log shared by every power of x.
 
     Zero entries get log 1 = 0 (their powers are masked to 0). |x| is floored at
     x_min = tiny^{1/4} of the dtype (≈1e-77 in float64, ≈1e-9.5 in float32) so
     that negative powers such as Π(e) ∝ |e|^{η1−1} and their gradients cannot
     overflow; the absolute change of |x|^p for p > 0 is below x_min^p.
+
+    ``grad_floor`` δ > 0 makes the derivative a surrogate: entries with |x| ≤ δ
+    pass no derivative through the log (so d|x|^p/dx = 0 there, and at most
+    p δ^{p−1} in magnitude outside); values are unchanged.
     """
     nonzero = x != 0
     x_min = jnp.finfo(jnp.result_type(x)).tiny ** 0.25
+    x = jnp.where(jnp.abs(x) > grad_floor, x, lax.stop_gradient(x))
     return jnp.log(jnp.maximum(jnp.abs(jnp.where(nonzero, x, 1)), x_min)), nonzero
 
 

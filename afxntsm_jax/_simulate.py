@@ -9,7 +9,6 @@ same metrics on the saved grid.
 """
 
 import dataclasses
-import functools
 import math
 from typing import NamedTuple
 
@@ -23,6 +22,7 @@ from . import _metrics
 from ._checks import check
 from ._closed_loop import ClosedLoop, Outputs
 from ._rk4 import RK4
+from ._scalarize import scalarize
 
 #: Per-trajectory status codes.
 STATUS = ("ok", "diverged", "non-finite", "solver failure")
@@ -48,7 +48,11 @@ class SimOptions:
     - ``epsilon``: settling band on max_i |e_i|, rad; ``epsilon_s``: reaching
       band on ‖s‖;
     - ``divergence_bound``: a run with |q| or |q̇| above it is stopped as
-      "diverged".
+      "diverged";
+    - ``scalarize``: emit the fixed-step RK step entry by entry (`scalarize`),
+      which vectorises over a vmapped batch; ``None`` (default) = on in
+      `simulate_batch` from 128 members per device, off elsewhere (small batches,
+      single runs and gradients, where it costs more than it saves).
     """
 
     t1: float = 10.0
@@ -62,6 +66,7 @@ class SimOptions:
     epsilon_s: float = 1e-2
     divergence_bound: float = 1e6
     save_every: int = 1
+    scalarize: bool | None = None
 
     def __post_init__(self):
         check("t_final", self.t1, lambda v: v > 0, "t_final > 0")
@@ -173,7 +178,6 @@ def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, den
             status = jnp.where(status == OK, _health(y1, opts.divergence_bound), status)
             return _tree_where(status == OK, y1, y), status
 
-        @functools.partial(jax.checkpoint, prevent_cse=False)  # safe inside scan
         def body(carry, k):
             y0_k, status, m = carry
             k1, out = system.evaluate(grid_t(k), y0_k)  # one evaluation: outputs at t_k and RK stage 1
@@ -183,6 +187,10 @@ def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, den
                 sub = lambda j, c: advance(*c, k * se + j, system.vector_field(step_t(k * se + j), c[0]))  # noqa: E731
                 y, status = jax.lax.fori_loop(1, se, sub, (y, status))
             return (y, status, m), ((y0_k, out) if dense else None)
+
+        if opts.scalarize:
+            body = scalarize(body)
+        body = jax.checkpoint(body, prevent_cse=False)  # safe inside scan
 
         carry0 = (y0, jnp.asarray(OK), m0)
         (yN, status, m), stacked = jax.lax.scan(body, carry0, jnp.arange(N))

@@ -22,13 +22,14 @@ class FixedTimeSurface(eqx.Module):
         in_unit_interval("eta1", self.eta1)
         above_one("eta2", self.eta2)
 
-    def __call__(self, e, de):
+    def __call__(self, e, de, grad_floor=0.0):
         """Returns (s, ṡ − ë), both (n,).
 
         ṡ − ë = θ1 Π(e) ė + θ2 η2 |e|^{η2−1} ė with Π(e) = η1 |e|^{η1−1}, 0 at
-        e = 0 (eq. 18). One log|e| is shared by all four powers.
+        e = 0 (eq. 18). One log|e| is shared by all four powers; ``grad_floor``
+        as in `safe_log_abs` (values unchanged).
         """
-        la = safe_log_abs(e)
+        la = safe_log_abs(e, grad_floor)
         sgn = jnp.sign(e)
         p1 = abs_pow(e, self.eta1 - 1, la)  # |e|^{η1−1}
         p2 = abs_pow(e, self.eta2 - 1, la)  # |e|^{η2−1}

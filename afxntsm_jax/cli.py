@@ -35,19 +35,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def use_all_cpu_cores():
-    """One XLA CPU device per core, so batched commands shard over all of them.
+def configure_xla_cpu():
+    """One XLA CPU device per core, so batched commands shard over all of them, and
+    512-bit vectors where the CPU has them (LLVM otherwise stops at 256; the batched
+    closed loop is 1.3–1.9× faster in float64 with them, benchmarks/throughput.py).
 
-    Must run before JAX starts its backend; leaves an explicit XLA_FLAGS setting alone.
+    Must run before JAX starts its backend; leaves any flag already in XLA_FLAGS alone.
     """
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_force_host_platform_device_count" not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={os.cpu_count() or 1}".strip()
+        flags += f" --xla_force_host_platform_device_count={os.cpu_count() or 1}"
+    if "xla_cpu_prefer_vector_width" not in flags:
+        flags += " --xla_cpu_prefer_vector_width=512"
+    os.environ["XLA_FLAGS"] = flags.strip()
 
 
 def run() -> int:
-    """The console script: all CPU cores as devices, then `main`."""
-    use_all_cpu_cores()
+    """The console script: `configure_xla_cpu`, then `main`."""
+    configure_xla_cpu()
     return main()
 
 

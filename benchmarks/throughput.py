@@ -8,16 +8,17 @@ Workload: Case 2 (AFxNTSM, fault gain 0.7 on joint 2), q0 uniform within
 time of a warm call) and as ratios. Before measuring, the harness checks that
 all three implementations agree on the RMS (1e-6 relative, float64).
 
-The local CPU is split into one XLA device per core
-(``--xla_force_host_platform_device_count``, unless XLA_FLAGS is already set),
-so `simulate_batch` shards each chunk over all cores; NumPy runs single-threaded
-element-wise ops as a user's script would.
+XLA is configured as the `afxntsm` CLI configures it (`configure_xla_cpu`: one
+XLA device per core, so `simulate_batch` shards each chunk over all cores, and
+512-bit vectors); flags already in XLA_FLAGS are kept. NumPy runs
+single-threaded element-wise ops as a user's script would.
 """
 
 import os
 
-if "XLA_FLAGS" not in os.environ:
-    os.environ["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={os.cpu_count()}"
+from afxntsm_jax.cli import configure_xla_cpu
+
+configure_xla_cpu()  # before JAX starts its backend
 
 import argparse  # noqa: E402
 import json  # noqa: E402
@@ -94,7 +95,7 @@ def main(argv=None):
     opts = afx.SimOptions(t1=t1, dt=dt)
     N = opts.n_steps
     log(f"devices: {jax.devices()}; T = {t1} s, dt = {dt} s, N = {N} steps")
-    res = {"t_final": t1, "dt": dt, "machine": f"{platform.processor() or platform.machine()}, "
+    res = {"xla_flags": os.environ["XLA_FLAGS"], "t_final": t1, "dt": dt, "machine": f"{platform.processor() or platform.machine()}, "
            f"{os.cpu_count()} cores", "devices": len(jax.devices()), "jax": jax.__version__}
     sps = {}
     compile_s = {}

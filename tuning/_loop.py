@@ -67,6 +67,7 @@ class TuneConfig:
     checkpoint_every: int = 10
     weights: Weights = Weights()
     outlier_factor: float = 10.0
+    grad_floor: float = 0.0
     divergence_bound: float = 1e3
 
     def __post_init__(self):
@@ -109,7 +110,8 @@ class Setup:
         pool = make_scenarios(jax.random.fold_in(self.key, 0), cfg.pool, **spread)
         heldout = make_scenarios(jax.random.fold_in(self.key, 1), cfg.heldout_batch, **spread)
         train_opts = afx.SimOptions(t1=cfg.train_t1, dt=cfg.train_dt, divergence_bound=cfg.divergence_bound)
-        self.objective = make_objective(self.system, self.space, train_opts, cfg.weights, cfg.outlier_factor)
+        self.objective = make_objective(self.system, self.space, train_opts, cfg.weights, cfg.outlier_factor,
+                                        grad_floor=cfg.grad_floor)
         self.pool = calibrate(self.objective, self.x0, pool)
         #: The fixed batch of the derivative-free baseline (and of the reported training loss).
         self.train_batch = self.pool.take(jnp.arange(cfg.batch))

@@ -100,19 +100,20 @@ class Weights(NamedTuple):
         return jnp.asarray([self.energy_budget, self.peak_torque_budget, self.chattering_budget])
 
 
-def with_gains(system: afx.ClosedLoop, gains: dict, phi=None) -> afx.ClosedLoop:
-    """``system`` with controller gains (and, if given, the boundary layer φ) replaced; traceable."""
-    names = tuple(gains)
+def with_gains(system: afx.ClosedLoop, gains: dict, phi=None, grad_floor=None) -> afx.ClosedLoop:
+    """``system`` with controller gains (and, if given, the boundary layer φ and the
+    surrogate-gradient floor δ) replaced; traceable."""
+    extra = {k: v for k, v in (("phi", phi), ("grad_floor", grad_floor)) if v is not None}
+    values = {**gains, **extra}
+    names = tuple(values)
     ctrl = eqx.tree_at(lambda c: tuple(getattr(c, k) for k in names), system.controller,
-                       tuple(jnp.asarray(gains[k]) for k in names))
-    if phi is not None:
-        ctrl = eqx.tree_at(lambda c: c.phi, ctrl, jnp.asarray(phi))
+                       tuple(jnp.asarray(values[k]) for k in names))
     return eqx.tree_at(lambda s: s.controller, system, ctrl)
 
 
-def member_metrics(gains, system, q0, dq0, t_f, phi, opts):
+def member_metrics(gains, system, q0, dq0, t_f, phi, opts, grad_floor=None):
     """Metrics and status of one scenario (eq. 1 closed by the law with ``gains``)."""
-    s = with_gains(system, gains, phi)
+    s = with_gains(system, gains, phi, grad_floor)
     s = eqx.tree_at(lambda s: s.fault.t_f, s, jnp.asarray(t_f, jnp.result_type(s.fault.t_f, float)))
     metrics, status, _ = afx.rollout(s, q0, dq0, opts)
     return metrics, status
@@ -124,8 +125,8 @@ def member_terms(metrics):
                       jnp.mean(metrics.chattering)])
 
 
-def _terms_and_status(gains, system, q0, dq0, t_f, phi, opts):
-    metrics, status = member_metrics(gains, system, q0, dq0, t_f, phi, opts)
+def _terms_and_status(gains, system, q0, dq0, t_f, phi, opts, grad_floor):
+    metrics, status = member_metrics(gains, system, q0, dq0, t_f, phi, opts, grad_floor)
     return member_terms(metrics), status
 
 
@@ -155,7 +156,8 @@ class Objective(eqx.Module):
     ``system`` is the base closed loop (plant, fault profile and gain, disturbance;
     its controller supplies every gain that is not tuned); ``opts`` the
     simulation setting; ``outlier_factor`` κ and ``max_member_grad`` G_max the robust-gradient
-    thresholds (`value_and_grad`).
+    thresholds (`value_and_grad`); ``grad_floor`` δ the surrogate-gradient floor of the
+    fractional powers (values unchanged; δ = 0, the default, gives the exact gradient).
     """
 
     system: afx.ClosedLoop
@@ -164,10 +166,11 @@ class Objective(eqx.Module):
     weights: Weights = eqx.field(static=True)
     outlier_factor: float = eqx.field(static=True, default=10.0)
     max_member_grad: float = eqx.field(static=True, default=float("inf"))
+    grad_floor: float = eqx.field(static=True, default=0.0)
 
     def _member(self, params, q0, dq0, t_f, phi):
         gains = self.space.to_gains(params)
-        return _terms_and_status(gains, self.system, q0, dq0, t_f, phi, self.opts)
+        return _terms_and_status(gains, self.system, q0, dq0, t_f, phi, self.opts, self.grad_floor)
 
     def terms(self, params, batch: Scenarios, phi=0.0):
         """Raw terms (B, 4) in the order of `TERMS`, and status (B,), of every member."""
@@ -222,13 +225,16 @@ class Objective(eqx.Module):
 
 
 def make_objective(system, space: GainSpace, opts: afx.SimOptions, weights: Weights = Weights(),
-                   outlier_factor: float = 10.0, max_member_grad: float = float("inf")) -> Objective:
+                   outlier_factor: float = 10.0, max_member_grad: float = float("inf"),
+                   grad_floor: float = 0.0) -> Objective:
     """The objective; batches must be `calibrate`d before use."""
     if not outlier_factor >= 1:
         raise ValueError(f"outlier_factor must be >= 1, got {outlier_factor}")
     if not max_member_grad > 0:
         raise ValueError(f"max_member_grad must be > 0, got {max_member_grad}")
-    return Objective(system, space, opts, weights, outlier_factor, max_member_grad)
+    if not grad_floor >= 0:
+        raise ValueError(f"grad_floor must be >= 0, got {grad_floor}")
+    return Objective(system, space, opts, weights, outlier_factor, max_member_grad, grad_floor)
 
 
 @eqx.filter_jit

@@ -31,6 +31,11 @@ def add_parser(sub):
     p.add_argument("--phi0", type=float, default=0.05,
                    help="training: initial boundary layer φ of sign(s) (default 0.05; 0 with --phi1 0: exact law)")
     p.add_argument("--phi1", type=float, default=5e-4, help="training: final φ, annealed geometrically (default 5e-4)")
+    p.add_argument("--grad-floor", type=float, default=0.0, metavar="DELTA",
+                   help="training: surrogate-gradient floor δ, rad (and rad/s for s): |e_i|, |s_i| <= δ pass no "
+                   "derivative through the fractional powers; the simulated law is unchanged (default 0)")
+    p.add_argument("--energy-budget", type=float, default=1.0, metavar="BETA",
+                   help="training: control-energy budget as a ratio to the starting gains' (default 1)")
     p.add_argument("--no-eval", action="store_true", help="train only: no baseline, no held-out evaluation")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -38,14 +43,15 @@ def add_parser(sub):
 
 
 def run(args):
-    from tuning import TuneConfig, tune
+    from tuning import TuneConfig, Weights, tune
 
     cfg = TuneConfig(
         controller=args.controller, links=args.links, steps=args.steps, batch=args.batch, pool=args.pool,
         seed=args.seed, learning_rate=args.lr,
         phi0=args.phi0, phi1=args.phi1, train_t1=args.train_t_final, train_dt=args.train_dt,
         heldout_batch=args.heldout_batch, heldout_t1=args.heldout_t_final, heldout_dt=args.heldout_dt,
-        checkpoint_every=args.checkpoint_every,
+        checkpoint_every=args.checkpoint_every, grad_floor=args.grad_floor,
+        weights=Weights(energy_budget=args.energy_budget),
     )
     res = tune(cfg, args.out, resume=args.resume, progress=not args.quiet, evaluate=not args.no_eval)
     out = {k: res[k] for k in ("initial_gains", "tuned_gains", "train_loss", "heldout", "n_simulations")}

@@ -1,0 +1,247 @@
+"""Scalarisation: a function of small arrays re-emitted as scalar operations (issue 7).
+
+Vmapped over a batch, the closed loop's joint-space arrays (q ∈ R², M ∈ R^{2×2},
+Ξ̂ ∈ R³) put a tiny minor axis on every value: XLA on CPU then builds them with
+concatenates and reduces over that axis, and those loops do not vectorise.
+`scalarize(f)` traces ``f`` to a jaxpr and evaluates it entry by entry: an array
+of shape S becomes a NumPy object array of shape S holding 0-d JAX values;
+element-wise primitives apply per entry, structural ones (slice, reshape,
+broadcast, concatenate, transpose, …) only move entries, and reductions and
+`dot_general` become explicit sums. Under `jax.vmap` each entry is one (B,)
+vector and each fusion a plain SIMD loop over the batch; sin, cos, exp and log
+are emitted as the vectorisable polynomials of `_elementary` (XLA's own are
+scalar library calls on CPU).
+
+The result computes the same operations in the same order as ``f`` (sums
+left to right; sin, cos, exp, log within 1 ulp of libm), so it agrees with ``f``
+to rounding. A primitive without a rule
+runs on re-assembled arrays: correct, only not scalarised. Costs trace and
+compile time proportional to the number of entries, so it is meant for the
+per-step function of small systems.
+"""
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+from jax.extend import core
+
+from ._elementary import exp, log, sincos
+
+_ELEMENTWISE = {
+    "abs", "acos", "add", "and", "asin", "atan", "atan2", "bitcast_convert_type", "cbrt", "ceil", "clamp",
+    "convert_element_type", "copy", "copy_p", "cos", "cosh", "div", "eq", "erf", "exp", "exp2", "expm1",
+    "floor", "ge", "gt", "integer_pow", "is_finite", "le", "log", "log1p", "logistic", "lt", "max", "min",
+    "mul", "ne", "neg", "nextafter", "not", "or", "pow", "reduce_precision", "rem", "round", "rsqrt",
+    "select_n", "shift_left", "shift_right_arithmetic", "shift_right_logical", "sign", "sin", "sinh", "sqrt",
+    "square", "stop_gradient", "sub", "tan", "tanh", "xor",
+}
+_REDUCERS = {
+    "reduce_sum": lax.add, "reduce_max": lax.max, "reduce_min": lax.min, "reduce_prod": lax.mul,
+    "reduce_and": lax.bitwise_and, "reduce_or": lax.bitwise_or,
+}
+_IDENTITY = {"device_put", "optimization_barrier", "sharding_constraint"}
+#: Element-wise primitives replaced by vectorisable implementations (`_elementary`).
+_SUBSTITUTE = {"sin": lambda x: sincos(x)[0], "cos": lambda x: sincos(x)[1], "exp": exp, "log": log}
+
+
+def _entries(x):
+    """An array as an object array of its 0-d entries."""
+    shape = np.shape(x)
+    out = np.empty(shape, dtype=object)
+    for idx in np.ndindex(shape):
+        out[idx] = x[idx] if shape else x
+    return out
+
+
+def _assemble(obj, aval):
+    """The inverse of `_entries`: one JAX array of ``aval``'s shape and dtype."""
+    if obj.shape == ():
+        return jnp.asarray(obj[()], aval.dtype)
+    if obj.size == 0:
+        return jnp.zeros(obj.shape, aval.dtype)
+    return jnp.stack([jnp.asarray(v, aval.dtype) for v in obj.ravel()]).reshape(obj.shape)
+
+
+def _elementwise(eqn, ins):
+    shape = eqn.outvars[0].aval.shape
+    ins = [np.broadcast_to(a, shape) for a in ins]
+    out = np.empty(shape, dtype=object)
+    sub = _SUBSTITUTE.get(eqn.primitive.name) if not eqn.params.get("accuracy") else None
+    for idx in np.ndindex(shape):
+        args = [a[idx] for a in ins]
+        out[idx] = sub(jnp.asarray(args[0])) if sub else eqn.primitive.bind(*args, **eqn.params)
+    return out
+
+
+def _reduce(op):
+    def rule(eqn, ins):
+        (x,), axes = ins, tuple(eqn.params["axes"])
+        if any(x.shape[a] == 0 for a in axes):
+            return _fallback(eqn, ins)
+        keep = [d for d in range(x.ndim) if d not in axes]
+        x = np.transpose(x, keep + list(axes))
+        out_shape = x.shape[: len(keep)]
+        out = np.empty(out_shape, dtype=object)
+        for idx in np.ndindex(out_shape):
+            out[idx] = functools.reduce(op, x[idx].ravel())
+        return out
+
+    return rule
+
+
+def _dot_general(eqn, ins):
+    lhs, rhs = ins
+    (lc, rc), (lb, rb) = eqn.params["dimension_numbers"]
+    lc, rc, lb, rb = map(list, (lc, rc, lb, rb))
+    lf = [d for d in range(lhs.ndim) if d not in lc + lb]
+    rf = [d for d in range(rhs.ndim) if d not in rc + rb]
+    L, R = np.transpose(lhs, lb + lf + lc), np.transpose(rhs, rb + rf + rc)
+    nb = len(lb)
+    bs, lfs, rfs = L.shape[:nb], L.shape[nb: nb + len(lf)], R.shape[nb: nb + len(rf)]
+    cs = L.shape[nb + len(lf):]
+    dtype = eqn.outvars[0].aval.dtype
+    out = np.empty(bs + lfs + rfs, dtype=object)
+    for b in np.ndindex(bs):
+        for i in np.ndindex(lfs):
+            for j in np.ndindex(rfs):
+                terms = [lax.mul(L[b + i + c], R[b + j + c]) for c in np.ndindex(cs)]
+                out[b + i + j] = lax.convert_element_type(functools.reduce(lax.add, terms), dtype)
+    return out
+
+
+def _broadcast_in_dim(eqn, ins):
+    (x,), shape, dims = ins, eqn.params["shape"], eqn.params["broadcast_dimensions"]
+    expanded = [x.shape[dims.index(d)] if d in dims else 1 for d in range(len(shape))]
+    return np.broadcast_to(x.reshape(expanded), shape)
+
+
+def _iota(eqn, ins):
+    p = eqn.params
+    out = np.empty(p["shape"], dtype=object)
+    for idx in np.ndindex(p["shape"]):
+        out[idx] = np.asarray(idx[p["dimension"]], p["dtype"])
+    return out
+
+
+def _split(eqn, ins):
+    (x,), p = ins, eqn.params
+    return np.split(x, np.cumsum(p["sizes"])[:-1], axis=p["axis"])
+
+
+_STRUCTURAL = {
+    "slice": lambda e, i: i[0][tuple(slice(s, l, st) for s, l, st in zip(
+        e.params["start_indices"], e.params["limit_indices"], e.params["strides"] or [1] * i[0].ndim))],
+    "squeeze": lambda e, i: i[0].reshape(e.outvars[0].aval.shape),
+    "reshape": lambda e, i: i[0].reshape(e.outvars[0].aval.shape),
+    "broadcast_in_dim": _broadcast_in_dim,
+    "concatenate": lambda e, i: np.concatenate(i, axis=e.params["dimension"]),
+    "stack": lambda e, i: np.stack(i, axis=e.params["axis"]),
+    "transpose": lambda e, i: np.transpose(i[0], e.params["permutation"]),
+    "rev": lambda e, i: np.flip(i[0], axis=tuple(e.params["dimensions"])),
+    "iota": _iota,
+    "split": _split,
+    "dot_general": _dot_general,
+}
+
+
+def _fallback(eqn, ins):
+    arrays = [_assemble(x, v.aval) for x, v in zip(ins, eqn.invars)]
+    outs = eqn.primitive.bind(*arrays, **eqn.params)
+    if eqn.primitive.multiple_results:
+        return [_entries(o) for o in outs]
+    return _entries(outs)
+
+
+def _inner_jaxpr(eqn):
+    """(jaxpr, consts) of a call-like primitive evaluated inline (jit, remat, custom rules' primal)."""
+    for key in ("jaxpr", "call_jaxpr", "fun_jaxpr"):
+        j = eqn.params.get(key)
+        if isinstance(j, core.ClosedJaxpr):
+            return j.jaxpr, j.consts
+        if isinstance(j, core.Jaxpr):
+            return j, ()
+    return None
+
+
+_INLINE = {"jit", "pjit", "closed_call", "core_call", "remat", "remat2", "checkpoint", "custom_jvp_call",
+           "custom_vjp_call", "custom_vjp_call_jaxpr"}
+
+
+def _eval(jaxpr, consts, args):
+    env = {}
+
+    def read(v):
+        if isinstance(v, core.Literal):
+            return _entries(np.asarray(v.val, v.aval.dtype))
+        return env[v]
+
+    for v, x in zip(jaxpr.constvars, consts):
+        env[v] = _entries(x)
+    for v, x in zip(jaxpr.invars, args):
+        env[v] = x
+    for eqn in jaxpr.eqns:
+        ins = [read(v) for v in eqn.invars]
+        name = eqn.primitive.name
+        inner = _inner_jaxpr(eqn) if name in _INLINE else None
+        if inner is not None:
+            outs = _eval(inner[0], inner[1], ins[len(ins) - len(inner[0].invars):])
+        elif name in _IDENTITY:
+            outs = ins
+        elif name in _ELEMENTWISE:
+            outs = _elementwise(eqn, ins)
+        elif name in _REDUCERS:
+            outs = _reduce(_REDUCERS[name])(eqn, ins)
+        elif name in _STRUCTURAL:
+            outs = _STRUCTURAL[name](eqn, ins)
+        else:
+            outs = _fallback(eqn, ins)
+        if not eqn.primitive.multiple_results and name not in _IDENTITY:
+            outs = [outs]
+        for v, o in zip(eqn.outvars, outs):
+            env[v] = o
+    return [read(v) for v in jaxpr.outvars]
+
+
+def scalar_op_count(jaxpr) -> int:
+    """The number of scalar operations `scalarize` would emit for ``jaxpr``."""
+    n = 0
+    for eqn in jaxpr.eqns:
+        inner = _inner_jaxpr(eqn) if eqn.primitive.name in _INLINE else None
+        if inner is not None:
+            n += scalar_op_count(inner[0])
+            continue
+        size = sum(math.prod(v.aval.shape) for v in eqn.outvars if hasattr(v.aval, "shape"))
+        if eqn.primitive.name in _REDUCERS or eqn.primitive.name == "dot_general":
+            size = max(size, 1) * max(math.prod(v.aval.shape) for v in eqn.invars if hasattr(v.aval, "shape"))
+        n += size
+    return n
+
+
+def scalarize(f, max_ops: int = 12_000):
+    """``f`` re-emitted entry by entry (see the module docstring); same signature and results.
+
+    If that would take more than ``max_ops`` scalar operations (large systems:
+    many joints, fractional-order states), ``f``'s own array program is used
+    instead: the unrolled program would cost more in compile time than it saves.
+    (The RK4 step of the two-link FxNTSM/AFxNTSM loop with its metrics is ≈ 9 000
+    operations; AFONTSM's, with 46 fractional states, ≈ 14 000; three links ≈ 27 000.)
+    Custom derivative rules inside ``f`` are inlined (their primal is
+    differentiated), so ``f`` should be differentiable by construction.
+    """
+
+    @functools.wraps(f)
+    def wrapped(*args):
+        flat, treedef = jax.tree_util.tree_flatten(args)
+        closed, out_shape = jax.make_jaxpr(lambda *xs: f(*treedef.unflatten(xs)), return_shape=True)(*flat)
+        if scalar_op_count(closed.jaxpr) > max_ops:
+            outs = jax.core.eval_jaxpr(closed.jaxpr, closed.consts, *flat)
+        else:
+            outs = _eval(closed.jaxpr, closed.consts, [_entries(x) for x in flat])
+            outs = [_assemble(o, v.aval) for o, v in zip(outs, closed.jaxpr.outvars)]
+        return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(out_shape), outs)
+
+    return wrapped

@@ -1,0 +1,53 @@
+"""scalarize: the same function, re-emitted entry by entry (afxntsm_jax._scalarize)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from afxntsm_jax._scalarize import scalarize
+
+from conftest import assert_allclose
+
+
+def f(A, v, k):
+    """Exercises slice/squeeze/reshape/broadcast/concatenate/stack/transpose/dot_general/reductions/iota/select."""
+    M = A @ A.T + jnp.eye(2)
+    w = jnp.stack([v[1], -v[0]]) / jnp.trace(M)
+    x = jnp.concatenate([w, v[:1] ** 3, jnp.sin(v[1:])])
+    y = jnp.where(x > 0, jnp.sqrt(jnp.abs(x)), jax.nn.relu(-x))  # custom_jvp (relu) inlined
+    z = jnp.einsum("ij,jk->ik", M, A).reshape(-1)[::-1]
+    big = jnp.max(z) + jnp.sum(jnp.arange(3.0) * x[:3]) + jnp.all(x < 10) * k
+    inner = jax.jit(lambda a: jnp.tanh(a) * jnp.exp(-a ** 2))(y)  # nested jit
+    return {"x": x, "y": inner, "big": big, "T": jnp.transpose(jnp.broadcast_to(z, (2, 4)))}
+
+
+def test_values_and_gradients_equal():
+    rng = np.random.default_rng(1)
+    A, v = jnp.asarray(rng.normal(size=(2, 2))), jnp.asarray(rng.normal(size=2))
+    k = jnp.asarray(0.7)
+    got, want = scalarize(f)(A, v, k), f(A, v, k)
+    for key in want:
+        assert got[key].shape == want[key].shape and got[key].dtype == want[key].dtype
+        assert_allclose(got[key], want[key], rtol=1e-14, atol=1e-15, err_msg=key)
+
+    loss = lambda g: lambda A, v: jnp.sum(g(A, v, k)["y"]) + g(A, v, k)["big"]  # noqa: E731
+    for gs, gf in zip(jax.grad(loss(scalarize(f)), argnums=(0, 1))(A, v), jax.grad(loss(f), argnums=(0, 1))(A, v)):
+        assert_allclose(gs, gf, rtol=1e-13, atol=1e-15)
+
+
+def test_vmap_gives_minor_axis_free_program():
+    """Under vmap, no op of the scalarised function acts on a joint axis: only (B,) element-wise ops."""
+    g = jax.vmap(scalarize(lambda A, v: A @ v + jnp.sum(v)), in_axes=(None, 0))
+    A = jnp.asarray([[1.0, 2.0], [3.0, 4.0]])
+    V = jnp.asarray(np.random.default_rng(2).normal(size=(5, 2)))
+    assert_allclose(g(A, V), V @ A.T + V.sum(1, keepdims=True), rtol=1e-15, atol=1e-15)
+    prims = {e.primitive.name for e in jax.make_jaxpr(g)(A, V).jaxpr.eqns}
+    assert not prims & {"dot_general", "reduce_sum", "concatenate"}, prims
+
+
+def test_fallback_primitive_without_rule():
+    """cumsum has no entry rule: it runs on the re-assembled array, with the same result."""
+    h = lambda x: jnp.cumsum(x * 2.0)[1:] + 1  # noqa: E731
+    x = jnp.asarray([1.0, -2.0, 3.5])
+    assert_allclose(scalarize(h)(x), h(x), rtol=0, atol=0)
+    assert_allclose(jax.grad(lambda x: scalarize(h)(x).sum())(x), jax.grad(lambda x: h(x).sum())(x), rtol=0, atol=0)
