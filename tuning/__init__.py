@@ -10,7 +10,7 @@
 """
 
 from ._baseline import BaselineResult, nelder_mead
-from ._bijections import RANGES, TUNED, AboveOne, GainSpace, Positive, UnitInterval
+from ._bijections import DEFAULT_TUNED, RANGES, TUNED, AboveOne, GainSpace, Positive, UnitInterval
 from ._loop import CHECKPOINT, Setup, TuneConfig, load_checkpoint, save_checkpoint, train, tune
 from ._objective import (
     TERMS, Objective, Scenarios, Weights, calibrate, make_objective, make_scenarios, member_metrics, with_gains,

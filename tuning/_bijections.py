@@ -87,12 +87,17 @@ RANGES = {
     "lambda1": "positive", "lambda2": "positive", "lambda3": "positive",
 }
 
-#: Gains tuned by default, per controller.
+#: Gains that can be tuned, per controller.
 TUNED = {
     "fxntsm": ("theta1", "theta2", "eta1", "eta2", "gamma1", "gamma2", "gamma10", "gamma20"),
     "afxntsm": ("theta1", "theta2", "eta1", "eta2", "gamma1", "gamma2", "gamma10", "gamma20",
                 "lambda1", "lambda2", "lambda3"),
 }
+#: Gains tuned by default: θ, γ and λ; the surface exponents η stay at the paper's. With η free,
+#: η1 falls, Π(e) ∝ |e|^{η1−1} (eq. 18) sharpens and the discrete-time law's sensitivities blow up
+#: (measured: gradient norms 1e12…1e65 and 86 % of steps skipped after ~45 steps); tune them with
+#: ``gains=`` at your own risk.
+DEFAULT_TUNED = {c: tuple(k for k in names if not k.startswith("eta")) for c, names in TUNED.items()}
 
 
 def _bijection(name, g0):

@@ -34,7 +34,7 @@ import afxntsm_jax as afx
 from afxntsm_jax._io import atomic_write
 
 from ._baseline import nelder_mead
-from ._bijections import TUNED, GainSpace
+from ._bijections import DEFAULT_TUNED, TUNED, GainSpace
 from ._objective import Scenarios, Weights, calibrate, make_objective, make_scenarios, minibatch
 from ._tuner import Tuner, default_optimizer
 
@@ -46,12 +46,13 @@ class TuneConfig:
     """Everything that defines a tuning run (a resumed run must have the same)."""
 
     controller: str = "afxntsm"
+    gains: tuple = ()  # names of the tuned gains; () = DEFAULT_TUNED[controller]
     links: int = 2
     steps: int = 300
     batch: int = 16
     pool: int = 64
     seed: int = 0
-    learning_rate: float = 0.05
+    learning_rate: float = 0.1
     max_grad_norm: float = 1.0
     phi0: float = 0.05
     phi1: float = 5e-4
@@ -67,12 +68,16 @@ class TuneConfig:
     checkpoint_every: int = 10
     weights: Weights = Weights()
     outlier_factor: float = 10.0
-    grad_floor: float = 0.0
+    grad_floor: float = 1e-3
     divergence_bound: float = 1e3
 
     def __post_init__(self):
         if self.controller not in TUNED:
             raise ValueError(f"--controller must be one of {', '.join(TUNED)}, got {self.controller!r}")
+        unknown = [g for g in self.gains if g not in TUNED[self.controller]]
+        if unknown:
+            raise ValueError(f"--gains: {', '.join(unknown)} not tunable for {self.controller}; "
+                             f"choose from {', '.join(TUNED[self.controller])}")
         if not (isinstance(self.links, int) and self.links >= 2):
             raise ValueError(f"--links must be an integer >= 2, got {self.links!r}")
         for name in ("steps", "batch", "pool", "checkpoint_every", "heldout_batch"):
@@ -86,11 +91,12 @@ class TuneConfig:
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
         d["weights"] = self.weights._asdict()
+        d["gains"] = list(self.gains)
         return d
 
     @classmethod
     def from_json(cls, d: dict) -> "TuneConfig":
-        return cls(**{**d, "weights": Weights(**d["weights"])})
+        return cls(**{**d, "weights": Weights(**d["weights"]), "gains": tuple(d.get("gains", ()))})
 
 
 class Setup:
@@ -101,8 +107,9 @@ class Setup:
         controller = afx.make_controller(cfg.controller)
         n = cfg.links  # Case-2 fault (on joint 2); t_f set per scenario
         self.system = afx.arm_system(n, controller)
-        self.initial_gains = {k: v for k, v in afx.gains(controller).items() if k in TUNED[cfg.controller]}
-        self.space = GainSpace.from_gains(self.initial_gains, TUNED[cfg.controller])
+        names = tuple(cfg.gains) or DEFAULT_TUNED[cfg.controller]
+        self.initial_gains = {k: v for k, v in afx.gains(controller).items() if k in names}
+        self.space = GainSpace.from_gains(self.initial_gains, names)
         self.x0 = self.space.to_params(self.initial_gains)
         self.key = jax.random.PRNGKey(cfg.seed)
         spread = dict(q0=afx.nlink_q0(n), q0_spread=cfg.q0_spread, dq0_spread=cfg.dq0_spread,

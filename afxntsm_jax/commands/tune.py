@@ -21,7 +21,10 @@ def add_parser(sub):
     p.add_argument("--links", type=int, default=2, metavar="N",
                    help="number of links N >= 2 (default 2: the paper's closed-form arm; N > 2: the default "
                    "N-link arm of afxntsm_jax._nlink_presets)")
-    p.add_argument("--lr", type=float, default=0.05, help="adam learning rate (default 0.05)")
+    p.add_argument("--gains", default="", metavar="NAMES",
+                   help="comma-separated gains to tune (default: theta1,theta2,gamma1,gamma2,gamma10,gamma20 and, "
+                   "for afxntsm, lambda1..3; eta1, eta2 may be added)")
+    p.add_argument("--lr", type=float, default=0.1, help="adam learning rate (default 0.1)")
     p.add_argument("--checkpoint-every", type=int, default=10, metavar="K", help="checkpoint every K steps")
     p.add_argument("--train-t-final", type=float, default=4.0, help="training horizon, s (default 4)")
     p.add_argument("--train-dt", type=float, default=2e-3, help="training RK4 step, s (default 2e-3)")
@@ -31,9 +34,10 @@ def add_parser(sub):
     p.add_argument("--phi0", type=float, default=0.05,
                    help="training: initial boundary layer φ of sign(s) (default 0.05; 0 with --phi1 0: exact law)")
     p.add_argument("--phi1", type=float, default=5e-4, help="training: final φ, annealed geometrically (default 5e-4)")
-    p.add_argument("--grad-floor", type=float, default=0.0, metavar="DELTA",
+    p.add_argument("--grad-floor", type=float, default=1e-3, metavar="DELTA",
                    help="training: surrogate-gradient floor δ, rad (and rad/s for s): |e_i|, |s_i| <= δ pass no "
-                   "derivative through the fractional powers; the simulated law is unchanged (default 0)")
+                   "derivative through the fractional powers; the simulated law is unchanged "
+                   "(default 1e-3; 0: exact gradient)")
     p.add_argument("--energy-budget", type=float, default=1.0, metavar="BETA",
                    help="training: control-energy budget as a ratio to the starting gains' (default 1)")
     p.add_argument("--no-eval", action="store_true", help="train only: no baseline, no held-out evaluation")
@@ -46,7 +50,8 @@ def run(args):
     from tuning import TuneConfig, Weights, tune
 
     cfg = TuneConfig(
-        controller=args.controller, links=args.links, steps=args.steps, batch=args.batch, pool=args.pool,
+        controller=args.controller, gains=tuple(g.strip() for g in args.gains.split(",") if g.strip()),
+        links=args.links, steps=args.steps, batch=args.batch, pool=args.pool,
         seed=args.seed, learning_rate=args.lr,
         phi0=args.phi0, phi1=args.phi1, train_t1=args.train_t_final, train_dt=args.train_dt,
         heldout_batch=args.heldout_batch, heldout_t1=args.heldout_t_final, heldout_dt=args.heldout_dt,
