@@ -180,7 +180,8 @@ def test_cli_tune_sigkill_then_resume_equals_uninterrupted(tmp_path):
     assert len(history) == 60
     for row in history:  # every iterate admissible
         assert row["theta1"] > 0 and row["gamma2"] > 0 and row["lambda3"] > 0
-        assert 0 < row["eta1"] < 1 < row["eta2"] and 0 < row["gamma10"] < 1 < row["gamma20"]
+        assert 0 < row["gamma10"] < 1 < row["gamma20"]
+        assert "eta1" not in row  # the surface exponents are not tuned by default (DEFAULT_TUNED)
 
     out = tmp_path / "killed"
     args = AFXNTSM + TINY + ["--out", str(out), "--no-eval"]
