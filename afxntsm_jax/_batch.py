@@ -63,6 +63,9 @@ def _take(tree, sl, pad):
 
 #: Members per device from which `simulate_batch` scalarises the step by default (SimOptions.scalarize).
 SCALARIZE_MIN_BATCH = 128
+#: Members per device from which a chunk is sharded over all local devices (below: one device;
+#: a single trajectory runs 2× faster on one of two CPU devices than padded over both).
+SHARD_MIN_BATCH = 64
 
 
 def simulate_batch(
@@ -83,7 +86,7 @@ def simulate_batch(
     leading batch axis (``system_axis=0``, see `broadcast_system`): initial
     states, fault times and parameters, plant parameters and gains all batch
     this way. Members run ``chunk_size`` at a time (memory is bounded by the
-    chunk); each chunk is sharded over all local devices. The last chunk is
+    chunk); each chunk of at least SHARD_MIN_BATCH members per device is sharded over all local devices. The last chunk is
     padded, so one compilation serves every chunk.
     """
     n = system.n
@@ -94,8 +97,10 @@ def simulate_batch(
         system, q0, dq0 = cast((system, q0, dq0), dtype)
     B = q0.shape[0]
     devices = jax.local_devices()
-    nd = len(devices)
     cs = max(1, min(chunk_size, B))
+    if cs < SHARD_MIN_BATCH * len(devices):  # too small to pay for the partitioned execution
+        devices = devices[:1]
+    nd = len(devices)
     cs = -(-cs // nd) * nd
     if opts.scalarize is None:  # SIMD over members pays once each device has a few vectors' worth
         opts = dataclasses.replace(opts, scalarize=cs // nd >= SCALARIZE_MIN_BATCH)
