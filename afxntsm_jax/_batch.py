@@ -86,8 +86,8 @@ def simulate_batch(
     leading batch axis (``system_axis=0``, see `broadcast_system`): initial
     states, fault times and parameters, plant parameters and gains all batch
     this way. Members run ``chunk_size`` at a time (memory is bounded by the
-    chunk); each chunk of at least SHARD_MIN_BATCH members per device is sharded over all local devices. The last chunk is
-    padded, so one compilation serves every chunk.
+    chunk); a chunk of at least `SHARD_MIN_BATCH` members per device is
+    sharded over all local devices. The last chunk is padded, so one compilation serves every chunk.
     """
     n = system.n
     q0, dq0 = _check_state("q0", q0, n), _check_state("dq0", dq0, n)
