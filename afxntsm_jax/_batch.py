@@ -50,6 +50,9 @@ def _rollout_batch(system, q0, dq0, opts, system_axis):
 
 
 def _take(tree, sl, pad):
+    if sl == slice(0, None) and not pad:
+        return tree
+
     def f(x):
         if not eqx.is_array(x):
             return x
@@ -113,8 +116,9 @@ def simulate_batch(
         starts = tqdm(starts, desc="simulating", unit="chunk", file=sys.stderr)
     chunks = []
     for i in starts:
-        sl = slice(i, min(i + cs, B))
-        pad = cs - (sl.stop - sl.start)
+        stop = min(i + cs, B)
+        pad = cs - (stop - i)
+        sl = slice(0, None) if (i, stop) == (0, B) else slice(i, stop)
         args = (_take(q0, sl, pad), _take(dq0, sl, pad))
         sys_c = _take(system, sl, pad) if system_axis == 0 else system
         if sharding is not None:
@@ -123,7 +127,7 @@ def simulate_batch(
                 sys_c = eqx.filter(sys_c, eqx.is_array)
                 sys_c = eqx.combine(jax.device_put(sys_c, sharding), _take(system, sl, pad))
         metrics, status = _rollout_batch(sys_c, *args, opts, system_axis)
-        keep = cs - pad
+        keep = stop - i
         chunks.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:keep], (metrics, status)))
     metrics, status = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, 0), *chunks)
     return BatchResult(mask_failed(metrics, status), status)

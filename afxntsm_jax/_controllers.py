@@ -59,7 +59,8 @@ def computed_torque(nominal, q, dq, ddq_ref):
 
 def _bound(xi, q, dq):
     """Ξ1 + Ξ2 ‖q‖ + Ξ3 ‖q̇‖² (eq. 9)."""
-    return xi[0] + xi[1] * safe_norm(q) + xi[2] * jnp.sum(dq * dq)
+    xi1, xi2, xi3 = jnp.unstack(xi)
+    return xi1 + xi2 * safe_norm(q) + xi3 * jnp.sum(dq * dq)
 
 
 def adaptation_rates(s, q, dq, lam):

@@ -14,11 +14,13 @@ For |x| beyond ~1e6 the reduction is backward-stable rather than exact (the
 error is a few ulp of x, the conditioning of sin itself there). Derivatives are
 those of the kernels, with the reduction held constant (`lax.stop_gradient` on
 k): d sin x = (d/dr kernel) dx and d log x = (d/dm kernel) 2^{−k} dx, within a few
-ulp of cos x dx and dx / x. No custom rules, so `scalarize` can inline them.
+ulp of cos x dx and dx / x; `sincos` alone has the exact rule (a custom JVP), as the
+plant uses it in every program.
 """
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
@@ -73,8 +75,23 @@ def _horner(z, coeffs):
     return acc
 
 
+@jax.custom_jvp
 def sincos(x):
-    """(sin x, cos x), element-wise; float32 or float64 (other dtypes use jnp)."""
+    """(sin x, cos x), element-wise; float32 or float64 (other dtypes use jnp).
+
+    Its derivative is the exact rule d(sin, cos) = (cos, −sin) dx, which reuses the
+    values (so a gradient evaluates no further trigonometric function)."""
+    return _sincos(x)
+
+
+@sincos.defjvp
+def _sincos_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    s, c = sincos(x)
+    return (s, c), (c * dx, -s * dx)
+
+
+def _sincos(x):
     dt = np.dtype(x.dtype)
     if dt not in _SIN:
         return jnp.sin(x), jnp.cos(x)

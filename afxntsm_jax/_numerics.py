@@ -73,13 +73,13 @@ def solve_small(A, b):
     """A⁻¹ b for a small symmetric positive-definite A (n×n).
 
     n = 2 uses the closed-form inverse (much faster than a LAPACK call per
-    batch member on CPU); larger n use a Cholesky solve.
+    batch member on CPU; entries by `jnp.unstack`, whose transpose is one stack
+    rather than a pad per entry); larger n use a Cholesky solve.
     """
     if A.shape[-1] == 2:
-        a, c, d = A[..., 0, 0], A[..., 0, 1], A[..., 1, 1]
+        (a, c), (_, d) = (jnp.unstack(row, axis=-1) for row in jnp.unstack(A, axis=-2))
+        b0, b1 = jnp.unstack(b, axis=-1)
         det = a * d - c * c
-        x0 = (d * b[..., 0] - c * b[..., 1]) / det
-        x1 = (a * b[..., 1] - c * b[..., 0]) / det
-        return jnp.stack([x0, x1], axis=-1)
+        return jnp.stack([(d * b0 - c * b1) / det, (a * b1 - c * b0) / det], axis=-1)
     L = jnp.linalg.cholesky(A)
     return jsl.cho_solve((L, True), b)

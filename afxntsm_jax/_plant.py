@@ -8,8 +8,15 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from ._checks import positive, array_field
+from ._elementary import sincos
 from ._numerics import solve_small
 
+
+
+def _joints(x):
+    """The two joint components of x (..., 2). `jnp.unstack`, not indexing: its
+    transpose is one stack, where that of x[..., i] is a pad per component."""
+    return jnp.unstack(x, axis=-1)
 
 
 class TwoLinkArm(eqx.Module):
@@ -38,12 +45,22 @@ class TwoLinkArm(eqx.Module):
     def n(self) -> int:
         return 2
 
+    @staticmethod
+    def trig(q):
+        """(sin q1, cos q1, sin q2, cos q2, sin(q1 + q2), cos(q1 + q2)) from one `sincos` of q.
+
+        M, C, G and P all call it; XLA merges the identical calls (also those of the
+        nominal model, evaluated at the same q), so a right-hand side costs one sincos."""
+        s, c = sincos(q)
+        (s1, s2), (c1, c2) = _joints(s), _joints(c)
+        return s1, c1, s2, c2, s1 * c2 + c1 * s2, c1 * c2 - s1 * s2
+
     def _h(self, q):
-        return self.m2 * self.r2 * self.l1 * jnp.sin(q[..., 1])
+        return self.m2 * self.r2 * self.l1 * self.trig(q)[2]
 
     def M(self, q):
         """Inertia matrix M(q), shape (..., 2, 2), symmetric positive definite."""
-        c2 = jnp.cos(q[..., 1])
+        c2 = self.trig(q)[3]
         a = self.m2 * self.r2 * self.l1 * c2
         if self.paper_literal:
             m11_0 = self.m1 * self.r1**2 + self.m1 * (self.r1**2 + self.l1**2)
@@ -59,7 +76,7 @@ class TwoLinkArm(eqx.Module):
     def C(self, q, dq):
         """Coriolis matrix C(q, q̇) (Christoffel form: Ṁ − 2C is skew)."""
         h = self._h(q)
-        dq1, dq2 = dq[..., 0], dq[..., 1]
+        dq1, dq2 = _joints(dq)
         zero = jnp.zeros_like(h)
         return jnp.stack(
             [
@@ -72,21 +89,19 @@ class TwoLinkArm(eqx.Module):
     def Cqdot(self, q, dq):
         """C(q, q̇) q̇ = [−h q̇1 q̇2 − h (q̇1 + q̇2) q̇2, h q̇1²], h = m2 r2 l1 sin q2."""
         h = self._h(q)
-        dq1, dq2 = dq[..., 0], dq[..., 1]
+        dq1, dq2 = _joints(dq)
         return jnp.stack([-h * dq1 * dq2 - h * (dq1 + dq2) * dq2, h * dq1**2], -1)
 
     def G(self, q):
         """Gravity vector G(q) = ∂P/∂q (§6)."""
-        c1 = jnp.cos(q[..., 0])
-        c12 = jnp.cos(q[..., 0] + q[..., 1])
+        _, c1, _, _, _, c12 = self.trig(q)
         g2 = self.m2 * self.r2 * self.g * c12
         g1 = (self.m1 * self.r1 + self.m2 * self.l1) * self.g * c1 + g2
         return jnp.stack([g1, g2], -1)
 
     def potential_energy(self, q):
         """P(q), with G = ∇P (zero at q = 0, angles from the horizontal)."""
-        s1 = jnp.sin(q[..., 0])
-        s12 = jnp.sin(q[..., 0] + q[..., 1])
+        s1, _, _, _, s12, _ = self.trig(q)
         return self.g * ((self.m1 * self.r1 + self.m2 * self.l1) * s1 + self.m2 * self.r2 * s12)
 
     def energy(self, q, dq):

@@ -144,6 +144,7 @@ _STRUCTURAL = {
     "rev": lambda e, i: np.flip(i[0], axis=tuple(e.params["dimensions"])),
     "iota": _iota,
     "split": _split,
+    "unstack": lambda e, i: [np.squeeze(x, e.params["axis"]) for x in np.split(i[0], i[0].shape[e.params["axis"]], e.params["axis"])],
     "dot_general": _dot_general,
 }
 

@@ -5,7 +5,8 @@
 Workload: Case 2 (AFxNTSM, fault gain 0.7 on joint 2), q0 uniform within
 ±0.5 rad of the paper's, t_f uniform in [1, 5] s, RK4, dt = 1e-3, T = 10 s
 (``--quick``: T = 1 s). Reported as trajectory-steps per second (B·N / wall
-time of a warm call) and as ratios. Before measuring, the harness checks that
+time of the best of several warm calls, 3–5 for JAX, 3 for NumPy: the shared
+machine's speed varies by up to 2× from one second to the next) and as ratios. Before measuring, the harness checks that
 all three implementations agree on the RMS (1e-6 relative, float64).
 
 XLA is configured as the `afxntsm` CLI configures it (`configure_xla_cpu`: one
@@ -35,6 +36,7 @@ import numpy as np  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 import afxntsm_jax as afx  # noqa: E402
+from tuning import TUNED  # noqa: E402
 
 from . import numpy_closed_loop as npcl  # noqa: E402
 
@@ -128,7 +130,7 @@ def main(argv=None):
     for B in (1, 256, 4096):
         q0, dq0, t_f = workload(B)
         for name, dtype in (("f64", jnp.float64), ("f32", jnp.float32)):
-            first, warm, _ = timed(jax_batch(q0, dq0, t_f, opts, dtype), repeat=2 if B < 4096 else 1)
+            first, warm, _ = timed(jax_batch(q0, dq0, t_f, opts, dtype), repeat=5 if B < 4096 else 3)
             sps[f"jax_{name}_B{B}"] = B * N / warm
             if B == 4096 and name == "f64":
                 compile_s["forward"] = first - warm
@@ -137,18 +139,19 @@ def main(argv=None):
     # --- NumPy RK4 vectorised over the batch ------------------------------------------------------
     q0, dq0, t_f = workload(4096)
     n_np = min(N, 1000)  # NumPy's cost per step is constant: time 1 s of simulated time
-    t = time.perf_counter()
-    npcl.simulate_rk4(q0, dq0, t_f, t1=n_np * dt, dt=dt)
-    np_s = time.perf_counter() - t
+    _, np_s, _ = timed(lambda: npcl.simulate_rk4(q0, dq0, t_f, t1=n_np * dt, dt=dt), repeat=2)  # best of 3
     sps["numpy_f64_B4096"] = 4096 * n_np / np_s
     log(f"numpy B=4096: {np_s:.2f} s for {n_np} steps, {sps['numpy_f64_B4096']:.3g} traj-steps/s")
 
     # --- gradient of the batch-mean RMS w.r.t. all gains (B = 64) -------------------------------
+    # The 11 gains of AFxNTSM (θ, η, γ, λ; not the boundary layer φ or the surrogate floor δ).
     B = 64
     q0, dq0, t_f = workload(B)
     sys0 = afx.paper_system(2)
+    names = TUNED["afxntsm"]
 
-    def loss(ctrl):
+    def loss(gains):
+        ctrl = eqx.tree_at(lambda c: tuple(getattr(c, k) for k in names), sys0.controller, tuple(gains))
         s = eqx.tree_at(lambda s: s.controller, sys0, ctrl)
         m, _, _ = jax.vmap(lambda q, tf: afx.rollout(eqx.tree_at(lambda s: s.fault.t_f, s, tf), q, jnp.zeros(2), opts))(
             jnp.asarray(q0), jnp.asarray(t_f))
@@ -156,13 +159,13 @@ def main(argv=None):
 
     fwd = jax.jit(loss)
     grad = jax.jit(jax.grad(loss))
-    ctrl = sys0.controller
-    f_first, f_warm, _ = timed(lambda: jax.block_until_ready(fwd(ctrl)), repeat=2)
-    g_first, g_warm, g = timed(lambda: jax.block_until_ready(grad(ctrl)), repeat=2)
+    gains = [jnp.asarray(afx.gains(sys0.controller)[k]) for k in names]
+    f_first, f_warm, _ = timed(lambda: jax.block_until_ready(fwd(gains)), repeat=5)
+    g_first, g_warm, g = timed(lambda: jax.block_until_ready(grad(gains)), repeat=5)
     compile_s["grad"] = g_first - g_warm
     res["grad_over_forward"] = g_warm / f_warm
     res["grad_adjoint"] = "reverse mode through lax.scan, one jax.checkpoint per step"
-    log(f"grad B={B}: forward {f_warm:.3f} s, grad {g_warm:.3f} s, ratio {g_warm / f_warm:.2f}")
+    log(f"grad B={B} ({len(names)} gains): forward {f_warm:.3f} s, grad {g_warm:.3f} s, ratio {g_warm / f_warm:.2f}")
 
     res["traj_steps_per_s"] = sps
     res["ratio_jax_f64_vs_numpy"] = sps["jax_f64_B4096"] / sps["numpy_f64_B4096"]

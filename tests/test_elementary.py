@@ -65,13 +65,17 @@ def test_exp():
 
 
 def test_derivatives():
-    """The kernels' derivatives, reduction held constant, are cos, −sin, exp, 1/x to ~5 ulp."""
+    """sincos has the exact rule (its own values: d sin = cos, d cos = −sin, bitwise); the exp and
+    log kernels' derivatives, reduction held constant, are exp and 1/x to 1e-15 relative."""
     x = jnp.asarray(np.concatenate([RNG.uniform(-10, 10, 500), np.exp(RNG.uniform(-50, 50, 500))]))
     xs = x[:500]
+    s, c = sincos(xs)
     ds = jax.vmap(jax.grad(lambda v: sincos(v)[0]))(xs)
     dc = jax.vmap(jax.grad(lambda v: sincos(v)[1]))(xs)
-    assert np.max(np.abs(np.asarray(ds) - np.cos(xs))) <= 6e-16
-    assert np.max(np.abs(np.asarray(dc) + np.sin(xs))) <= 6e-16
+    np.testing.assert_array_equal(np.asarray(ds), np.asarray(c))
+    np.testing.assert_array_equal(np.asarray(dc), -np.asarray(s))
+    d2 = jax.vmap(jax.grad(jax.grad(lambda v: sincos(v)[0])))(xs)  # the rule is itself differentiable
+    np.testing.assert_array_equal(np.asarray(d2), -np.asarray(s))
     xp = jnp.abs(x) + 1e-3
     assert_allclose(jax.vmap(jax.grad(log))(xp), 1 / np.asarray(xp), rtol=1e-15, atol=0)
     xe = x[:500]

@@ -10,9 +10,10 @@ from conftest import assert_allclose
 
 
 def f(A, v, k):
-    """Exercises slice/squeeze/reshape/broadcast/concatenate/stack/transpose/dot_general/reductions/iota/select."""
+    """Exercises slice/squeeze/reshape/broadcast/concatenate/stack/unstack/transpose/dot_general/reductions/iota/select."""
     M = A @ A.T + jnp.eye(2)
-    w = jnp.stack([v[1], -v[0]]) / jnp.trace(M)
+    v0, v1 = jnp.unstack(v)
+    w = jnp.stack([v1, -v0]) / jnp.trace(M) + jnp.stack(jnp.unstack(A, axis=1))[:, 0]
     x = jnp.concatenate([w, v[:1] ** 3, jnp.sin(v[1:])])
     y = jnp.where(x > 0, jnp.sqrt(jnp.abs(x)), jax.nn.relu(-x))  # custom_jvp (relu) inlined
     z = jnp.einsum("ij,jk->ik", M, A).reshape(-1)[::-1]
