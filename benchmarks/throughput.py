@@ -5,7 +5,7 @@
 Workload: Case 2 (AFxNTSM, fault gain 0.7 on joint 2), q0 uniform within
 ±0.5 rad of the paper's, t_f uniform in [1, 5] s, RK4, dt = 1e-3, T = 10 s
 (``--quick``: T = 1 s). Reported as trajectory-steps per second (B·N / wall
-time of the best of several warm calls, 3–5 for JAX, 3 for NumPy: the shared
+time of the best of several warm calls, 3–5 for JAX, 3 for NumPy, 2 for scipy: the shared
 machine's speed varies by up to 2× from one second to the next) and as ratios. Before measuring, the harness checks that
 all three implementations agree on the RMS (1e-6 relative, float64).
 
@@ -111,9 +111,8 @@ def main(argv=None):
     nr = npcl.simulate_rk4(q0, dq0, t_f, t1=t1, dt=dt)
     fine = afx.SimOptions(t1=t1, dt=dt / 4, save_every=4)
     jr_fine = jax_batch(q0[:1], dq0[:1], t_f[:1], fine, jnp.float64)().metrics.rms[0]
-    t = time.perf_counter()
-    sr = scipy_single(q0[0], t_f[0], t1, dt)
-    scipy_s = time.perf_counter() - t
+    first, again, sr = timed(lambda: scipy_single(q0[0], t_f[0], t1, dt), repeat=1)
+    scipy_s = min(first, again)  # nothing to compile: both calls count
     agree = {
         "jax_vs_numpy": float(np.max(np.abs(jr / nr - 1))),
         "jax_vs_scipy": float(np.max(np.abs(jr_fine / sr - 1))),
