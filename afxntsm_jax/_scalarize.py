@@ -228,7 +228,7 @@ def scalarize(f, max_ops: int = 12_000):
     If that would take more than ``max_ops`` scalar operations (large systems:
     many joints, fractional-order states), ``f``'s own array program is used
     instead: the unrolled program would cost more in compile time than it saves.
-    (The RK4 step of the two-link FxNTSM/AFxNTSM loop with its metrics is ≈ 9 000
+    (The RK4 step of the two-link FxNTSM/AFxNTSM loop with its metrics is ≈ 7 800
     operations; AFONTSM's, with 46 fractional states, ≈ 14 000; three links ≈ 27 000.)
     Custom derivative rules inside ``f`` are inlined (their primal is
     differentiated), so ``f`` should be differentiable by construction.
