@@ -4,8 +4,10 @@ Training: Case-2 closed loop (fault F = (0, 0.7 u2), abrupt; with ``links`` N > 
 the default N-link loop `afx.nlink_system`, fault on joint 2 alike), a pool of
 scenarios (initial states spread around the default q(0), fault times spread),
 a fresh minibatch of B of them at every step (drawn from the seed and the step),
-at a cheaper setting (default T = 4 s, dt = 2e-3 s), with the
-smoothed sign s/(|s| + φ), φ annealed from φ0 to φ1. Evaluation:
+at a cheaper setting (default T = 4 s, dt = 2e-3 s), by adam with a cosine-decayed
+learning rate (0.2 → 0.02 by default). The law trained is the exact one by default
+(φ0 = φ1 = 0; its fractional powers with the surrogate gradient δ of ``grad_floor``);
+φ0, φ1 > 0 train the smoothed sign s/(|s| + φ), φ annealed from φ0 to φ1. Evaluation:
 the exact law (φ = 0) on a held-out batch drawn with another key, at the paper
 setting (T = 10 s, dt = 1e-3 s), for the starting gains, the tuned gains and the
 derivative-free baseline given the same number of simulated trajectories.
@@ -52,10 +54,11 @@ class TuneConfig:
     batch: int = 16
     pool: int = 64
     seed: int = 0
-    learning_rate: float = 0.1
+    learning_rate: float = 0.2
+    lr_final_fraction: float = 0.1
     max_grad_norm: float = 1.0
-    phi0: float = 0.05
-    phi1: float = 5e-4
+    phi0: float = 0.0
+    phi1: float = 0.0
     train_t1: float = 4.0
     train_dt: float = 2e-3
     heldout_batch: int = 32
@@ -123,8 +126,8 @@ class Setup:
         #: The fixed batch of the derivative-free baseline (and of the reported training loss).
         self.train_batch = self.pool.take(jnp.arange(cfg.batch))
         self.heldout_raw = heldout
-        self.tuner = Tuner(self.objective, default_optimizer(cfg.learning_rate, cfg.max_grad_norm),
-                           cfg.steps, cfg.phi0, cfg.phi1)
+        optimizer = default_optimizer(cfg.learning_rate, cfg.max_grad_norm, cfg.steps, cfg.lr_final_fraction)
+        self.tuner = Tuner(self.objective, optimizer, cfg.steps, cfg.phi0, cfg.phi1)
 
     def heldout(self):
         """(objective, calibrated batch) of the held-out evaluation."""

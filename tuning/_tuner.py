@@ -25,8 +25,12 @@ class TunerState(NamedTuple):
     opt_state: optax.OptState
 
 
-def default_optimizer(learning_rate: float = 0.05, max_norm: float = 1.0) -> optax.GradientTransformation:
-    """clip_by_global_norm(max_norm) followed by adam(learning_rate)."""
+def default_optimizer(learning_rate: float = 0.2, max_norm: float = 1.0, decay_steps: int | None = None,
+                      final_fraction: float = 0.1) -> optax.GradientTransformation:
+    """clip_by_global_norm(max_norm) followed by adam, at ``learning_rate`` or, given ``decay_steps``,
+    on a cosine decay from it to ``final_fraction`` of it over that many steps."""
+    if decay_steps is not None:
+        learning_rate = optax.cosine_decay_schedule(learning_rate, decay_steps, alpha=final_fraction)
     return optax.chain(optax.clip_by_global_norm(max_norm), optax.adam(learning_rate))
 
 
@@ -38,8 +42,6 @@ class Tuner(eqx.Module):
     n_steps: int = eqx.field(static=True)
     phi0: float = eqx.field(static=True, default=0.0)
     phi1: float = eqx.field(static=True, default=0.0)
-    min_kept: float = eqx.field(static=True, default=0.75)
-    spike_norm: float = eqx.field(static=True, default=1e3)
 
     def __check_init__(self):
         if self.n_steps < 1:
@@ -66,11 +68,17 @@ class Tuner(eqx.Module):
         ``metrics``: loss J(x_k) before the step, the normalised terms, the fractions
         of failed members and of kept member gradients, whether the step was
         skipped, φ_k and the global gradient norm (before clipping).
+
+        A step is skipped (x and the optimiser state kept) only when it carries no
+        information: no member gradient kept, or a non-finite norm. A large gradient
+        is clipped, never skipped: where a penalty is steep its gradient is what
+        leads the iterate back (skipping every step with ‖∇J‖ > 10³ once left the
+        tuner stuck where the chattering penalty had risen 2000-fold).
         """
         phi = self.phi(state.step)
         (loss, aux), grads = self.objective.value_and_grad(params, batch, phi)
         grad_norm = optax.global_norm(grads)
-        skip = (aux["grad_kept"] < self.min_kept) | ~(grad_norm <= self.spike_norm)
+        skip = (aux["grad_kept"] == 0) | ~jnp.isfinite(grad_norm)
         safe_grads = jax.tree_util.tree_map(lambda g: jnp.where(skip, jnp.zeros_like(g), g), grads)
         updates, opt_state = self.optimizer.update(safe_grads, state.opt_state, params)
         new_params = optax.apply_updates(params, updates)

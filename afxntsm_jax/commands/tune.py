@@ -24,16 +24,17 @@ def add_parser(sub):
     p.add_argument("--gains", default="", metavar="NAMES",
                    help="comma-separated gains to tune (default: theta1,theta2,gamma1,gamma2,gamma10,gamma20 and, "
                    "for afxntsm, lambda1..3; eta1, eta2 may be added)")
-    p.add_argument("--lr", type=float, default=0.1, help="adam learning rate (default 0.1)")
+    p.add_argument("--lr", type=float, default=0.2,
+                   help="adam learning rate at step 0, cosine-decayed to a tenth at the last step (default 0.2)")
     p.add_argument("--checkpoint-every", type=int, default=10, metavar="K", help="checkpoint every K steps")
     p.add_argument("--train-t-final", type=float, default=4.0, help="training horizon, s (default 4)")
     p.add_argument("--train-dt", type=float, default=2e-3, help="training RK4 step, s (default 2e-3)")
     p.add_argument("--heldout-batch", type=int, default=32, help="held-out scenarios (default 32)")
     p.add_argument("--heldout-t-final", type=float, default=10.0, help="held-out horizon, s (default 10)")
     p.add_argument("--heldout-dt", type=float, default=1e-3, help="held-out RK4 step, s (default 1e-3)")
-    p.add_argument("--phi0", type=float, default=0.05,
-                   help="training: initial boundary layer φ of sign(s) (default 0.05; 0 with --phi1 0: exact law)")
-    p.add_argument("--phi1", type=float, default=5e-4, help="training: final φ, annealed geometrically (default 5e-4)")
+    p.add_argument("--phi0", type=float, default=0.0,
+                   help="training: initial boundary layer φ of sign(s) (default 0 with --phi1 0: the exact law)")
+    p.add_argument("--phi1", type=float, default=0.0, help="training: final φ, annealed geometrically (default 0)")
     p.add_argument("--grad-floor", type=float, default=1e-3, metavar="DELTA",
                    help="training: surrogate-gradient floor δ, rad (and rad/s for s): |e_i|, |s_i| <= δ pass no "
                    "derivative through the fractional powers; the simulated law is unchanged "
