@@ -95,7 +95,7 @@ TUNED = {
 }
 #: Gains tuned by default: θ, γ and λ; the surface exponents η stay at the paper's. With η free,
 #: η1 falls, Π(e) ∝ |e|^{η1−1} (eq. 18) sharpens and the discrete-time law's sensitivities blow up
-#: (measured: gradient norms 1e12…1e65 and 86 % of steps skipped after ~45 steps); tune them with
+#: (measured, with the earlier smoothed-sign training: gradient norms 1e12…1e65); tune them with
 #: ``gains=`` at your own risk.
 DEFAULT_TUNED = {c: tuple(k for k in names if not k.startswith("eta")) for c, names in TUNED.items()}
 
