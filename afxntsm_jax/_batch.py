@@ -50,9 +50,6 @@ def _rollout_batch(system, q0, dq0, opts, system_axis):
 
 
 def _take(tree, sl, pad):
-    if sl == slice(0, None) and not pad:
-        return tree
-
     def f(x):
         if not eqx.is_array(x):
             return x
@@ -118,14 +115,16 @@ def simulate_batch(
     for i in starts:
         stop = min(i + cs, B)
         pad = cs - (stop - i)
-        sl = slice(0, None) if (i, stop) == (0, B) else slice(i, stop)
-        args = (_take(q0, sl, pad), _take(dq0, sl, pad))
-        sys_c = _take(system, sl, pad) if system_axis == 0 else system
+        if (i, stop, pad) == (0, B, 0):  # the whole batch, one chunk: no copies (each is an eager op per leaf)
+            args, sys_c = (q0, dq0), system
+        else:
+            sl = slice(i, stop)
+            args = (_take(q0, sl, pad), _take(dq0, sl, pad))
+            sys_c = _take(system, sl, pad) if system_axis == 0 else system
         if sharding is not None:
             args = jax.device_put(args, sharding)
             if system_axis == 0:
-                sys_c = eqx.filter(sys_c, eqx.is_array)
-                sys_c = eqx.combine(jax.device_put(sys_c, sharding), _take(system, sl, pad))
+                sys_c = eqx.combine(jax.device_put(eqx.filter(sys_c, eqx.is_array), sharding), system)
         metrics, status = _rollout_batch(sys_c, *args, opts, system_axis)
         keep = stop - i
         chunks.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:keep], (metrics, status)))
