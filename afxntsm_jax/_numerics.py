@@ -10,7 +10,6 @@ from jax import lax
 import jax.scipy.linalg as jsl
 
 
-
 def safe_log_abs(x, grad_floor=0.0):
     """(log max(|x|, x_min), x ≠ 0): the log shared by every power of x.
 

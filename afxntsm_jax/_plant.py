@@ -12,7 +12,6 @@ from ._elementary import sincos
 from ._numerics import solve_small
 
 
-
 def _joints(x):
     """The two joint components of x (..., 2). `jnp.unstack`, not indexing: its
     transpose is one stack, where that of x[..., i] is a pad per component."""

@@ -7,7 +7,6 @@ from ._checks import above_one, in_unit_interval, positive, array_field
 from ._numerics import abs_pow, safe_log_abs
 
 
-
 class FixedTimeSurface(eqx.Module):
     """s = ė + θ1 sig^{η1}(e) + θ2 sig^{η2}(e), θ1, θ2 > 0, 0 < η1 < 1 < η2 (eq. 8)."""
 

@@ -86,6 +86,8 @@ class TuneConfig:
         for name in ("steps", "batch", "pool", "checkpoint_every", "heldout_batch"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0 <= self.lr_final_fraction <= 1:
+            raise ValueError(f"lr_final_fraction must be in [0, 1], got {self.lr_final_fraction}")
         if self.batch > self.pool:
             raise ValueError(f"batch must be <= pool = {self.pool}, got {self.batch}")
         if not 0 <= self.t_f_min <= self.t_f_max:
