@@ -81,25 +81,41 @@ def config(tmp):
     return afx.load_scenario_config(tmp / "mc.toml")[0]
 
 
+#: argv: chunk folder, pid. SIGKILLs the pid as soon as a chunk file exists (or after 300 s).
+_KILL_AT_FIRST_CHUNK = """
+import os, signal, sys, time
+folder, pid, deadline = sys.argv[1], int(sys.argv[2]), time.monotonic() + 300
+while time.monotonic() < deadline:
+    if os.path.isdir(folder) and any(f.endswith(".npz") for f in os.listdir(folder)):
+        break
+    time.sleep(0.001)
+os.kill(pid, signal.SIGKILL)
+"""
+
+
 @pytest.fixture(scope="module", autouse=True)
 def launched(tmp):
     """Starts the two CLI subprocesses first, so that they compile while this process does.
 
     - "two": the run on 2 forced CPU devices;
-    - "killed": a run SIGKILLed by a watcher thread as soon as its first chunk file exists.
+    - "killed": a run SIGKILLed by a watcher process as soon as its first chunk file exists.
     """
     two = _cli_subprocess(["--config", str(tmp / "mc.toml"), "--out", str(tmp / "two"), *CLI_ARGS],
                           {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
     killed = _cli_subprocess(["--config", str(tmp / "mc.toml"), "--out", str(tmp / "killed"), *CLI_ARGS])
     chunks = tmp / "killed" / "chunks"
     state = {}
+    # The watcher is its own process: a thread here shares the GIL with this process's tracing and
+    # compiling, and could see the first chunk only after the run had written all of them.
+    poller = subprocess.Popen([sys.executable, "-c", _KILL_AT_FIRST_CHUNK, str(chunks), str(killed.pid)])
 
     def watch():
-        deadline = time.monotonic() + 300
-        while time.monotonic() < deadline and killed.poll() is None:
-            if chunks.is_dir() and any(f.endswith(".npz") for f in os.listdir(chunks)):
+        while poller.poll() is None:
+            if killed.poll() is not None:  # ended by itself (an error): stop the poller
+                poller.kill()
                 break
-            time.sleep(0.002)
+            time.sleep(0.01)
+        poller.wait()
         killed.send_signal(signal.SIGKILL)
         killed.communicate()
         state["saved"] = sorted(f for f in os.listdir(chunks) if f.endswith(".npz")) if chunks.is_dir() else []
