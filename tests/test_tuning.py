@@ -211,6 +211,7 @@ def test_cli_tune_rejects_existing_checkpoint_and_bad_values(tmp_path):
     (tmp_path / "x" / "checkpoint.npz").write_bytes(b"")
     assert cli.main(["tune", "--out", str(tmp_path / "x"), "--steps", "1"]) == 2
     assert cli.main(["tune", "--out", str(tmp_path / "y"), "--batch", "0"]) == 2
+    assert cli.main(["tune", "--out", str(tmp_path / "y"), "--batch", "4", "--pool", "2"]) == 2
 
 
 def test_tune_three_links(capsys):
@@ -225,6 +226,7 @@ def test_tune_three_links(capsys):
         assert batch.q0.shape == (2, 3) and batch.dq0.shape == (2, 3)
         assert_allclose(batch.q0, np.broadcast_to(afx.nlink_q0(3), (2, 3)), rtol=0, atol=cfg.q0_spread)
     assert np.all(np.isfinite(setup.pool.ref)) and np.all(np.asarray(setup.pool.ref) > 0)
+    assert setup.batch(5) is setup.train_batch  # pool = batch: the same scenarios at every step
     metrics, status = eqx.filter_jit(lambda o, x, b: o.metrics(x, b, 0.0))(setup.objective, setup.x0, setup.train_batch)
     assert metrics.rms.shape == (2, 3) and np.all(np.asarray(status) == 0) and np.all(np.isfinite(metrics.rms))
     assert cfg.to_json()["links"] == 3 and tuning.TuneConfig.from_json(json.loads(json.dumps(cfg.to_json()))) == cfg

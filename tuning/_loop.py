@@ -1,15 +1,19 @@
 """The outer tuning loop: I/O only — progress, atomic checkpoints, exact resume, history, plots, evaluation.
 
 Training: Case-2 closed loop (fault F = (0, 0.7 u2), abrupt; with ``links`` N > 2
-the default N-link loop `afx.nlink_system`, fault on joint 2 alike), a pool of
-scenarios (initial states spread around the default q(0), fault times spread),
-a fresh minibatch of B of them at every step (drawn from the seed and the step),
-at a cheaper setting (default T = 4 s, dt = 2e-3 s), by adam with a cosine-decayed
-learning rate (0.2 → 0.02 by default). The law trained is the exact one by default
-(φ0 = φ1 = 0; its fractional powers with the surrogate gradient δ of ``grad_floor``);
-φ0, φ1 > 0 train the smoothed sign s/(|s| + φ), φ annealed from φ0 to φ1. Evaluation:
-the exact law (φ = 0) on a held-out batch drawn with another key, at the paper
-setting (T = 10 s, dt = 1e-3 s), for the starting gains, the tuned gains and the
+the default N-link loop `afx.nlink_system`, fault on joint 2 alike) on a batch of
+B scenarios (initial states spread around the default q(0), fault times spread),
+by default the same B at every step (full-batch: the penalties then see the batch's
+own energy, not a minibatch's noisy estimate of it); with ``pool`` > B, a fresh
+minibatch of B from a pool at every step (drawn from the seed and the step).
+The training setting is cheaper than the paper's (default T = 4 s, dt = 1e-3 s);
+adam with a cosine-decayed learning rate (0.2 → 0.002 by default). The law trained
+is the exact one by default (φ0 = φ1 = 0; its fractional powers with the surrogate
+gradient δ of ``grad_floor``); φ0, φ1 > 0 train the smoothed sign s/(|s| + φ), φ
+annealed from φ0 to φ1. The energy penalty is softer than the others (w_E = 10) and
+its budget β_E = 0.97 leaves a margin for unseen scenarios. Evaluation: the exact
+law (φ = 0) on a held-out batch drawn with another key, at the paper setting
+(T = 10 s, dt = 1e-3 s), for the starting gains, the tuned gains and the
 derivative-free baseline given the same number of simulated trajectories.
 
 A checkpoint (``checkpoint.npz``: x_k, the optax state, k, the history and the
@@ -52,15 +56,15 @@ class TuneConfig:
     links: int = 2
     steps: int = 300
     batch: int = 16
-    pool: int = 64
+    pool: int | None = None  # None: the B training scenarios at every step; > batch: minibatches from a pool
     seed: int = 0
     learning_rate: float = 0.2
-    lr_final_fraction: float = 0.1
+    lr_final_fraction: float = 0.01
     max_grad_norm: float = 1.0
     phi0: float = 0.0
     phi1: float = 0.0
     train_t1: float = 4.0
-    train_dt: float = 2e-3
+    train_dt: float = 1e-3
     heldout_batch: int = 32
     heldout_t1: float = 10.0
     heldout_dt: float = 1e-3
@@ -69,7 +73,7 @@ class TuneConfig:
     t_f_min: float = 1.0
     t_f_max: float = 3.0
     checkpoint_every: int = 10
-    weights: Weights = Weights()
+    weights: Weights = Weights(energy=10.0, energy_budget=0.97)
     outlier_factor: float = 10.0
     grad_floor: float = 1e-3
     divergence_bound: float = 1e3
@@ -83,13 +87,13 @@ class TuneConfig:
                              f"choose from {', '.join(TUNED[self.controller])}")
         if not (isinstance(self.links, int) and self.links >= 2):
             raise ValueError(f"--links must be an integer >= 2, got {self.links!r}")
-        for name in ("steps", "batch", "pool", "checkpoint_every", "heldout_batch"):
+        for name in ("steps", "batch", "checkpoint_every", "heldout_batch"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not 0 <= self.lr_final_fraction <= 1:
             raise ValueError(f"lr_final_fraction must be in [0, 1], got {self.lr_final_fraction}")
-        if self.batch > self.pool:
-            raise ValueError(f"batch must be <= pool = {self.pool}, got {self.batch}")
+        if self.pool is not None and self.pool < self.batch:
+            raise ValueError(f"pool must be >= batch = {self.batch}, got {self.pool}")
         if not 0 <= self.t_f_min <= self.t_f_max:
             raise ValueError(f"need 0 <= t_f_min <= t_f_max, got {self.t_f_min}, {self.t_f_max}")
 
@@ -119,7 +123,7 @@ class Setup:
         self.key = jax.random.PRNGKey(cfg.seed)
         spread = dict(q0=afx.nlink_q0(n), q0_spread=cfg.q0_spread, dq0_spread=cfg.dq0_spread,
                       t_f_range=(cfg.t_f_min, cfg.t_f_max))
-        pool = make_scenarios(jax.random.fold_in(self.key, 0), cfg.pool, **spread)
+        pool = make_scenarios(jax.random.fold_in(self.key, 0), cfg.pool or cfg.batch, **spread)
         heldout = make_scenarios(jax.random.fold_in(self.key, 1), cfg.heldout_batch, **spread)
         train_opts = afx.SimOptions(t1=cfg.train_t1, dt=cfg.train_dt, divergence_bound=cfg.divergence_bound)
         self.objective = make_objective(self.system, self.space, train_opts, cfg.weights, cfg.outlier_factor,
@@ -139,7 +143,9 @@ class Setup:
         return obj, calibrate(obj, self.x0, self.heldout_raw)
 
     def batch(self, k) -> Scenarios:
-        """The minibatch of step k (a pure function of the seed and k)."""
+        """The batch of step k (a pure function of the seed and k)."""
+        if self.cfg.pool in (None, self.cfg.batch):
+            return self.train_batch
         return _minibatch(self.pool, jax.random.fold_in(jax.random.fold_in(self.key, 2), k), self.cfg.batch)
 
 

@@ -11,36 +11,49 @@ def add_parser(sub):
         description="Tune the gains by adam through the simulator over a batch of Case-2 scenarios, then "
         "compare the paper gains, the tuned gains and a Nelder-Mead baseline (same number of simulated "
         "trajectories) on held-out scenarios with the exact law.")
-    p.add_argument("--steps", type=int, default=300, help="optimiser steps (default 300)")
-    p.add_argument("--batch", type=int, default=16, help="training scenarios B (default 16)")
-    p.add_argument("--pool", type=int, default=64, help="training scenario pool; B are drawn per step (default 64)")
-    p.add_argument("--seed", type=int, default=0, help="PRNG seed of the scenarios (default 0)")
+    from tuning import TuneConfig
+
+    d = TuneConfig()  # the defaults, stated once
+    p.add_argument("--steps", type=int, default=d.steps, help=f"optimiser steps (default {d.steps})")
+    p.add_argument("--batch", type=int, default=d.batch, help=f"training scenarios B (default {d.batch})")
+    p.add_argument("--pool", type=int, default=d.pool, metavar="P",
+                   help="draw a fresh minibatch of B from a pool of P training scenarios at every step "
+                   "(default: none, the same B scenarios at every step)")
+    p.add_argument("--seed", type=int, default=d.seed, help=f"PRNG seed of the scenarios (default {d.seed})")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder: checkpoint, history, plots, result")
     p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
-    p.add_argument("--controller", choices=("afxntsm", "fxntsm"), default="afxntsm")
-    p.add_argument("--links", type=int, default=2, metavar="N",
+    p.add_argument("--controller", choices=("afxntsm", "fxntsm"), default=d.controller)
+    p.add_argument("--links", type=int, default=d.links, metavar="N",
                    help="number of links N >= 2 (default 2: the paper's closed-form arm; N > 2: the default "
                    "N-link arm of afxntsm_jax._nlink_presets)")
     p.add_argument("--gains", default="", metavar="NAMES",
                    help="comma-separated gains to tune (default: theta1,theta2,gamma1,gamma2,gamma10,gamma20 and, "
                    "for afxntsm, lambda1..3; eta1, eta2 may be added)")
-    p.add_argument("--lr", type=float, default=0.2,
-                   help="adam learning rate at step 0, cosine-decayed to a tenth at the last step (default 0.2)")
-    p.add_argument("--checkpoint-every", type=int, default=10, metavar="K", help="checkpoint every K steps")
-    p.add_argument("--train-t-final", type=float, default=4.0, help="training horizon, s (default 4)")
-    p.add_argument("--train-dt", type=float, default=2e-3, help="training RK4 step, s (default 2e-3)")
-    p.add_argument("--heldout-batch", type=int, default=32, help="held-out scenarios (default 32)")
-    p.add_argument("--heldout-t-final", type=float, default=10.0, help="held-out horizon, s (default 10)")
-    p.add_argument("--heldout-dt", type=float, default=1e-3, help="held-out RK4 step, s (default 1e-3)")
-    p.add_argument("--phi0", type=float, default=0.0,
+    p.add_argument("--lr", type=float, default=d.learning_rate,
+                   help=f"adam learning rate at step 0, cosine-decayed to {d.lr_final_fraction:g} of it at the last "
+                   f"step (default {d.learning_rate:g})")
+    p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every, metavar="K",
+                   help=f"checkpoint every K steps (default {d.checkpoint_every})")
+    p.add_argument("--train-t-final", type=float, default=d.train_t1,
+                   help=f"training horizon, s (default {d.train_t1:g})")
+    p.add_argument("--train-dt", type=float, default=d.train_dt, help=f"training RK4 step, s (default {d.train_dt:g})")
+    p.add_argument("--heldout-batch", type=int, default=d.heldout_batch,
+                   help=f"held-out scenarios (default {d.heldout_batch})")
+    p.add_argument("--heldout-t-final", type=float, default=d.heldout_t1,
+                   help=f"held-out horizon, s (default {d.heldout_t1:g})")
+    p.add_argument("--heldout-dt", type=float, default=d.heldout_dt,
+                   help=f"held-out RK4 step, s (default {d.heldout_dt:g})")
+    p.add_argument("--phi0", type=float, default=d.phi0,
                    help="training: initial boundary layer φ of sign(s) (default 0 with --phi1 0: the exact law)")
-    p.add_argument("--phi1", type=float, default=0.0, help="training: final φ, annealed geometrically (default 0)")
-    p.add_argument("--grad-floor", type=float, default=1e-3, metavar="DELTA",
+    p.add_argument("--phi1", type=float, default=d.phi1,
+                   help="training: final φ, annealed geometrically (default 0)")
+    p.add_argument("--grad-floor", type=float, default=d.grad_floor, metavar="DELTA",
                    help="training: surrogate-gradient floor δ, rad (and rad/s for s): |e_i|, |s_i| <= δ pass no "
                    "derivative through the fractional powers; the simulated law is unchanged "
-                   "(default 1e-3; 0: exact gradient)")
-    p.add_argument("--energy-budget", type=float, default=1.0, metavar="BETA",
-                   help="training: control-energy budget as a ratio to the starting gains' (default 1)")
+                   f"(default {d.grad_floor:g}; 0: exact gradient)")
+    p.add_argument("--energy-budget", type=float, default=d.weights.energy_budget, metavar="BETA",
+                   help="training: control-energy budget as a ratio to the starting gains' "
+                   f"(default {d.weights.energy_budget:g})")
     p.add_argument("--no-eval", action="store_true", help="train only: no baseline, no held-out evaluation")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -48,7 +61,7 @@ def add_parser(sub):
 
 
 def run(args):
-    from tuning import TuneConfig, Weights, tune
+    from tuning import TuneConfig, tune
 
     cfg = TuneConfig(
         controller=args.controller, gains=tuple(g.strip() for g in args.gains.split(",") if g.strip()),
@@ -57,7 +70,7 @@ def run(args):
         phi0=args.phi0, phi1=args.phi1, train_t1=args.train_t_final, train_dt=args.train_dt,
         heldout_batch=args.heldout_batch, heldout_t1=args.heldout_t_final, heldout_dt=args.heldout_dt,
         checkpoint_every=args.checkpoint_every, grad_floor=args.grad_floor,
-        weights=Weights(energy_budget=args.energy_budget),
+        weights=TuneConfig().weights._replace(energy_budget=args.energy_budget),
     )
     res = tune(cfg, args.out, resume=args.resume, progress=not args.quiet, evaluate=not args.no_eval)
     out = {k: res[k] for k in ("initial_gains", "tuned_gains", "train_loss", "heldout", "n_simulations")}
