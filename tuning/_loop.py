@@ -273,19 +273,29 @@ def _mpl():
 
 
 def plot_loss(history, path, *, batch, df_history=None, final_exact=None):
-    """J against simulated trajectories: the gradient tuner (J with φ_k) and Nelder–Mead (best so far, φ = 0)."""
+    """J against simulated trajectories: the gradient tuner (J with φ_k) and Nelder–Mead (best so far, φ = 0).
+
+    The J axis spans the bulk of the values; rare spikes above it (a step into a chattering
+    region, undone by the next) are clipped, and their count is in the legend."""
     plt = _mpl()
     fig, ax = plt.subplots(figsize=(7, 4.2))
     steps = np.array([r["step"] for r in history])
-    ax.plot((steps + 1) * batch, [r["loss"] for r in history], lw=1.3, label="gradient (adam), J with annealed φ")
+    loss = np.array([r["loss"] for r in history])
+    smoothed = any(r["phi"] > 0 for r in history)
+    values = np.concatenate([loss, df_history or []])
+    top = max(1.15 * values[0], np.quantile(values, 0.98)) if len(values) else 1.0
+    n_clipped = int(np.sum(loss > top))
+    label = "gradient (adam), J" + (" with annealed φ" if smoothed else ", exact law")
+    label += f" ({n_clipped} spike{'s' * (n_clipped > 1)} above the axis)" if n_clipped else ""
+    ax.plot((steps + 1) * batch, loss, lw=1.3, label=label)
     if final_exact is not None and len(history):
         ax.plot([(steps[-1] + 1) * batch], [final_exact], "o", color="C0", label="gradient, final, exact law (φ = 0)")
     if df_history:
         n = np.arange(1, len(df_history) + 1) * batch
         ax.plot(n, df_history, lw=1.3, color="C1", label="Nelder–Mead, best so far, exact law")
+    ax.set_ylim(0.98 * values.min() if len(values) else 0.0, top)
     ax.set_xlabel("simulated trajectories")
-    ax.set_yscale("log")
-    ax.set_ylabel("training objective J (dimensionless, log scale)")
+    ax.set_ylabel("training objective J (dimensionless)")
     ax.set_title("Gain tuning: objective vs simulation budget")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
