@@ -26,7 +26,7 @@ class TunerState(NamedTuple):
 
 
 def default_optimizer(learning_rate: float = 0.2, max_norm: float = 1.0, decay_steps: int | None = None,
-                      final_fraction: float = 0.1) -> optax.GradientTransformation:
+                      final_fraction: float = 0.01) -> optax.GradientTransformation:
     """clip_by_global_norm(max_norm) followed by adam, at ``learning_rate`` or, given ``decay_steps``,
     on a cosine decay from it to ``final_fraction`` of it over that many steps."""
     if decay_steps is not None:
