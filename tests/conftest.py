@@ -1,11 +1,10 @@
 """Test configuration: float64 on (as diffrax/equinox tests do), shared helpers."""
 
-import os
-
-# The CLI's CPU code generation (afxntsm_jax.cli.configure_xla_cpu), so that in-process runs are
+# The CLI's CPU code generation (afxntsm_jax.cli.CODEGEN_FLAGS), so that in-process runs are
 # bitwise comparable with CLI subprocesses; but one device, unless the environment says otherwise.
-if "xla_cpu_prefer_vector_width" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_prefer_vector_width=512").strip()
+from afxntsm_jax.cli import configure_xla_cpu  # (starts no JAX backend)
+
+configure_xla_cpu(one_device_per_core=False)
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
