@@ -61,8 +61,9 @@ def _take(tree, sl, pad):
     return jax.tree_util.tree_map(f, tree)
 
 
-#: Members per device from which `simulate_batch` scalarises the step by default (SimOptions.scalarize).
-SCALARIZE_MIN_BATCH = 128
+#: Members per device from which `simulate_batch` scalarises the step by default (SimOptions.scalarize):
+#: 2.5× faster from 8 members (T = 1 s: 1.7 vs 4.4 ms); at 1 member as fast, at twice the compile time.
+SCALARIZE_MIN_BATCH = 8
 #: Members per device from which a chunk is sharded over all local devices (below: one device;
 #: a single trajectory runs 2× faster on one of two CPU devices than padded over both).
 SHARD_MIN_BATCH = 64

@@ -119,6 +119,7 @@ def _pow2(j, dt):
     return lax.bitcast_convert_type(one + (j.astype(itype) << mbits), dt)
 
 
+@jax.custom_jvp
 def exp(x):
     """e^x, element-wise. float64: 2^k e^r with r = x − k ln2 (Cody–Waite) and a
     degree-13 Taylor kernel; overflow to inf, underflow to 0. Other dtypes: jnp.exp
@@ -135,6 +136,13 @@ def exp(x):
     return _materialise(x, _horner(r, _EXP) * _pow2(half, dt) * _pow2(ki - half, dt))  # NaN through r
 
 
+@exp.defjvp
+def _exp_jvp(primals, tangents):
+    y = exp(primals[0])
+    return y, y * tangents[0]
+
+
+@jax.custom_jvp
 def log(x):
     """Natural log, element-wise; exact for positive normal x, ±inf, NaN, 0 and x < 0 as jnp.log.
 
@@ -157,4 +165,10 @@ def log(x):
     out = k * hi - ((hfsq - (s * (hfsq + R) + k * lo)) - f)
     special = jnp.where(x == 0, -jnp.inf, jnp.where(x == jnp.inf, jnp.inf, jnp.nan))
     return _materialise(x, jnp.where((x > 0) & (x < jnp.inf), out, special))
+
+
+@log.defjvp
+def _log_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    return log(x), dx / x
 

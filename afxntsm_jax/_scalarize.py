@@ -168,8 +168,49 @@ def _inner_jaxpr(eqn):
     return None
 
 
-_INLINE = {"jit", "pjit", "closed_call", "core_call", "remat", "remat2", "checkpoint", "custom_jvp_call",
-           "custom_vjp_call", "custom_vjp_call_jaxpr"}
+_INLINE = {"jit", "pjit", "closed_call", "core_call", "remat", "remat2", "checkpoint", "custom_vjp_call",
+           "custom_vjp_call_jaxpr"}
+
+
+def _unflatten(values, shapes):
+    """Consecutive runs of ``values`` as object arrays of ``shapes``."""
+    values, out = iter(values), []
+    for shape in shapes:
+        o = np.empty(shape, dtype=object)
+        for idx in np.ndindex(shape):
+            o[idx] = next(values)
+        out.append(o)
+    return out
+
+
+def _custom_jvp_call(eqn, ins):
+    """A `jax.custom_jvp` function kept as one: its primal and its JVP rule both scalarised.
+
+    (Inlining the primal would differentiate, e.g., sincos's polynomial kernels instead of
+    applying its rule d(sin, cos) = (cos, −sin) dx.)
+    """
+    p = eqn.params
+    call, nc, jvp_fun = p["call_jaxpr"], p["num_consts"], p["jvp_jaxpr_fun"]
+    in_shapes = [np.shape(x) for x in ins]
+    out_shapes = [v.aval.shape for v in eqn.outvars]
+    flat = lambda objs: [x for o in objs for x in o.ravel()]  # noqa: E731
+
+    @jax.custom_jvp
+    def f(*xs):
+        return flat(_eval(call.jaxpr, call.consts, _unflatten(xs, in_shapes)))
+
+    @f.defjvp
+    def f_jvp(xs, dxs):
+        jvp_jaxpr, consts, out_zeros = jvp_fun.call_wrapped(*[False] * (len(ins) - nc))
+        args = _unflatten(xs, in_shapes)[nc:] + _unflatten(dxs, in_shapes)[nc:]
+        outs = _eval(jvp_jaxpr, consts, args)
+        n_out = len(out_zeros)
+        primal, tangent_nz = outs[:n_out], iter(outs[n_out:])
+        tangent = [_unflatten([jnp.zeros_like(v) for v in o.ravel()], [o.shape])[0] if z else next(tangent_nz)
+                   for o, z in zip(primal, out_zeros)]
+        return flat(primal), flat(tangent)
+
+    return _unflatten(f(*flat(ins)), out_shapes)
 
 
 def _eval(jaxpr, consts, args):
@@ -190,6 +231,8 @@ def _eval(jaxpr, consts, args):
         inner = _inner_jaxpr(eqn) if name in _INLINE else None
         if inner is not None:
             outs = _eval(inner[0], inner[1], ins[len(ins) - len(inner[0].invars):])
+        elif name == "custom_jvp_call":
+            outs = _custom_jvp_call(eqn, ins)
         elif name in _IDENTITY:
             outs = ins
         elif name in _ELEMENTWISE:
@@ -220,6 +263,34 @@ def scalar_op_count(jaxpr) -> int:
             size = max(size, 1) * max(math.prod(v.aval.shape) for v in eqn.invars if hasattr(v.aval, "shape"))
         n += size
     return n
+
+
+def split_entries(tree):
+    """(the 0-d entries of every array leaf of ``tree``, in order; a function rebuilding such a tree).
+
+    A `lax.scan` whose carry is these entries (under `jax.vmap`: one (B,) vector each) and
+    whose `scalarize`d body rebuilds and re-splits the tree moves no data between steps: the
+    splitting and rebuilding are structural and vanish from the scalarised program, and the
+    carry's cotangents stay per-entry vectors (a carry of (B, n) arrays costs each step a
+    pad-and-add of n slices in the gradient, which XLA cannot vectorise).
+    """
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    avals = [(np.shape(x), jnp.result_type(x)) for x in leaves]
+    flat = [e for x in leaves for e in (jnp.unstack(jnp.reshape(x, -1)) if np.ndim(x) else [jnp.asarray(x)])]
+
+    def rebuild(entries):
+        entries, out = iter(entries), []
+        for shape, dtype in avals:
+            part = [next(entries) for _ in range(math.prod(shape))]
+            if not shape:
+                out.append(part[0])
+            elif part:
+                out.append(jnp.reshape(jnp.stack(part), shape))
+            else:  # an empty leaf (e.g. FxNTSM's controller state)
+                out.append(jnp.zeros(shape, dtype))
+        return jax.tree_util.tree_unflatten(treedef, out)
+
+    return flat, rebuild
 
 
 def scalarize(f, max_ops: int = 12_000):

@@ -22,7 +22,7 @@ from . import _metrics
 from ._checks import check
 from ._closed_loop import ClosedLoop, Outputs
 from ._rk4 import RK4
-from ._scalarize import scalarize
+from ._scalarize import scalarize, split_entries
 
 #: Per-trajectory status codes.
 STATUS = ("ok", "diverged", "non-finite", "solver failure")
@@ -50,9 +50,10 @@ class SimOptions:
     - ``divergence_bound``: a run with |q| or |q̇| above it is stopped as
       "diverged";
     - ``scalarize``: emit the fixed-step RK step entry by entry (`scalarize`),
-      which vectorises over a vmapped batch; ``None`` (default) = on in
-      `simulate_batch` from 128 members per device, off elsewhere (small batches,
-      single runs and gradients, where it costs more than it saves).
+      which vectorises over a vmapped batch (forward and gradient; at B = 64
+      2.5–3× faster than the array program, for 2× its compile time);
+      ``None`` (default) = on in `simulate_batch` from `SCALARIZE_MIN_BATCH`
+      members per device, off elsewhere (pass True to a vmapped `rollout`).
     """
 
     t1: float = 10.0
@@ -188,12 +189,19 @@ def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, den
                 y, status = jax.lax.fori_loop(1, se, sub, (y, status))
             return (y, status, m), ((y0_k, out) if dense else None)
 
-        if opts.scalarize:
+        carry0 = (y0, jnp.asarray(OK), m0)
+        if opts.scalarize:  # the carry as entries (see split_entries)
+            carry0, rebuild = split_entries(carry0)
+            body_arrays = body
+
+            def body(entries, k):
+                carry, out = body_arrays(rebuild(entries), k)
+                return split_entries(carry)[0], out
+
             body = scalarize(body)
         body = jax.checkpoint(body, prevent_cse=False)  # safe inside scan
-
-        carry0 = (y0, jnp.asarray(OK), m0)
-        (yN, status, m), stacked = jax.lax.scan(body, carry0, jnp.arange(N))
+        carry, stacked = jax.lax.scan(body, carry0, jnp.arange(N))
+        yN, status, m = rebuild(carry) if opts.scalarize else carry
     else:
         term = diffrax.ODETerm(system.vector_field)
         ts = grid_t(jnp.arange(N + 1))

@@ -22,6 +22,7 @@ from afxntsm_jax.cli import configure_xla_cpu
 configure_xla_cpu()  # before JAX starts its backend
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
 import resource  # noqa: E402
@@ -144,27 +145,41 @@ def main(argv=None):
 
     # --- gradient of the batch-mean RMS w.r.t. all gains (B = 64) -------------------------------
     # The 11 gains of AFxNTSM (θ, η, γ, λ; not the boundary layer φ or the surrogate floor δ).
+    # Chosen: reverse mode through the scalarised step (the fastest forward program at this B),
+    # one jax.checkpoint per step; the array program's forward and gradient are reported beside it.
     B = 64
     q0, dq0, t_f = workload(B)
     sys0 = afx.paper_system(2)
     names = TUNED["afxntsm"]
 
-    def loss(gains):
+    def loss(gains, opts):
         ctrl = eqx.tree_at(lambda c: tuple(getattr(c, k) for k in names), sys0.controller, tuple(gains))
         s = eqx.tree_at(lambda s: s.controller, sys0, ctrl)
         m, _, _ = jax.vmap(lambda q, tf: afx.rollout(eqx.tree_at(lambda s: s.fault.t_f, s, tf), q, jnp.zeros(2), opts))(
             jnp.asarray(q0), jnp.asarray(t_f))
         return jnp.mean(m.rms)
 
-    fwd = jax.jit(loss)
-    grad = jax.jit(jax.grad(loss))
     gains = [jnp.asarray(afx.gains(sys0.controller)[k]) for k in names]
-    f_first, f_warm, _ = timed(lambda: jax.block_until_ready(fwd(gains)), repeat=5)
-    g_first, g_warm, g = timed(lambda: jax.block_until_ready(grad(gains)), repeat=5)
-    compile_s["grad"] = g_first - g_warm
-    res["grad_over_forward"] = g_warm / f_warm
-    res["grad_adjoint"] = "reverse mode through lax.scan, one jax.checkpoint per step"
-    log(f"grad B={B} ({len(names)} gains): forward {f_warm:.3f} s, grad {g_warm:.3f} s, ratio {g_warm / f_warm:.2f}")
+    grads, detail = {}, {}
+    for program, scal in (("scalarised", True), ("array", False)):
+        o = dataclasses.replace(opts, scalarize=scal)
+        fwd = jax.jit(lambda g, o=o: loss(g, o))
+        grad = jax.jit(jax.grad(lambda g, o=o: loss(g, o)))
+        f_first, f_warm, _ = timed(lambda: jax.block_until_ready(fwd(gains)), repeat=5)
+        g_first, g_warm, grads[program] = timed(lambda: jax.block_until_ready(grad(gains)), repeat=5)
+        detail[program] = {"forward_s": f_warm, "grad_s": g_warm, "compile_grad_s": g_first - g_warm}
+        log(f"grad B={B} ({len(names)} gains), {program} program: forward {f_warm:.3f} s, grad {g_warm:.3f} s, "
+            f"ratio {g_warm / f_warm:.2f}, grad compile {g_first - g_warm:.1f} s")
+    gap = max(float(np.max(np.abs(a - b) / np.abs(b))) for a, b in zip(grads["scalarised"], grads["array"]))
+    log(f"gradients of the two programs agree to {gap:.1e} (max relative)")
+    if gap > 1e-9:
+        raise SystemExit(f"the scalarised and array gradients disagree: {gap:.2e}")
+    compile_s["grad"] = detail["scalarised"]["compile_grad_s"]
+    res["grad_over_forward"] = detail["scalarised"]["grad_s"] / detail["scalarised"]["forward_s"]
+    res["grad_array_over_forward"] = detail["array"]["grad_s"] / detail["scalarised"]["forward_s"]
+    res["grad_detail"] = detail
+    res["grad_agreement"] = gap
+    res["grad_adjoint"] = "reverse mode through lax.scan of the scalarised RK4 step, one jax.checkpoint per step"
 
     res["traj_steps_per_s"] = sps
     res["ratio_jax_f64_vs_numpy"] = sps["jax_f64_B4096"] / sps["numpy_f64_B4096"]
@@ -179,7 +194,8 @@ def main(argv=None):
         print("| measure | value |\n|---|---|")
         for k, v in sps.items():
             print(f"| {k} traj-steps/s | {v:.3g} |")
-        for k in ("ratio_jax_f64_vs_numpy", "ratio_jax_f32_vs_numpy", "ratio_single_vs_scipy", "grad_over_forward"):
+        for k in ("ratio_jax_f64_vs_numpy", "ratio_jax_f32_vs_numpy", "ratio_single_vs_scipy", "grad_over_forward",
+                  "grad_array_over_forward"):
             print(f"| {k} | {res[k]:.2f} |")
         print(f"| compile forward / grad (s) | {compile_s['forward']:.1f} / {compile_s['grad']:.1f} |")
         print(f"| peak RSS (MB) | {res['peak_rss_mb']:.0f} |")

@@ -65,8 +65,8 @@ def test_exp():
 
 
 def test_derivatives():
-    """sincos has the exact rule (its own values: d sin = cos, d cos = −sin, bitwise); the exp and
-    log kernels' derivatives, reduction held constant, are exp and 1/x to 1e-15 relative."""
+    """All three have exact rules on their own values, bitwise: d sin = cos, d cos = −sin,
+    d exp x = exp x, d log x = 1/x (differentiating the kernels instead would be a few ulp off)."""
     x = jnp.asarray(np.concatenate([RNG.uniform(-10, 10, 500), np.exp(RNG.uniform(-50, 50, 500))]))
     xs = x[:500]
     s, c = sincos(xs)
@@ -77,6 +77,7 @@ def test_derivatives():
     d2 = jax.vmap(jax.grad(jax.grad(lambda v: sincos(v)[0])))(xs)  # the rule is itself differentiable
     np.testing.assert_array_equal(np.asarray(d2), -np.asarray(s))
     xp = jnp.abs(x) + 1e-3
-    assert_allclose(jax.vmap(jax.grad(log))(xp), 1 / np.asarray(xp), rtol=1e-15, atol=0)
+    np.testing.assert_array_equal(np.asarray(jax.vmap(jax.grad(log))(xp)), 1 / np.asarray(xp))
     xe = x[:500]
-    assert_allclose(jax.vmap(jax.grad(exp))(xe), np.exp(np.asarray(xe)), rtol=1e-15, atol=0)
+    np.testing.assert_array_equal(np.asarray(jax.vmap(jax.grad(exp))(xe)), np.asarray(exp(xe)))
+    assert_allclose(exp(xe), np.exp(np.asarray(xe)), rtol=3e-16, atol=0)  # ≤ 1 ulp, as above

@@ -4,7 +4,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from afxntsm_jax._scalarize import scalarize
+from afxntsm_jax._elementary import exp, sincos
+from afxntsm_jax._scalarize import scalarize, split_entries
 
 from conftest import assert_allclose
 
@@ -52,3 +53,30 @@ def test_fallback_primitive_without_rule():
     x = jnp.asarray([1.0, -2.0, 3.5])
     assert_allclose(scalarize(h)(x), h(x), rtol=0, atol=0)
     assert_allclose(jax.grad(lambda x: scalarize(h)(x).sum())(x), jax.grad(lambda x: h(x).sum())(x), rtol=0, atol=0)
+
+
+def test_custom_jvp_rules_are_kept():
+    """A custom JVP inside the function keeps its rule (scalarised), not the derivative of its
+    primal: the rules of sincos, exp and log give their own values bitwise (the polynomial
+    kernels' derivatives would be a few ulp off), and the sin, cos, exp, log primitives are
+    substituted by those functions; also under vmap (the batched program)."""
+    x = jnp.asarray(np.random.default_rng(3).uniform(0.1, 3.0, 7))
+    s, c = sincos(x)
+    cases = {
+        "sincos": (lambda v: sincos(v)[0], c), "sin": (jnp.sin, c), "cos": (jnp.cos, -s),
+        "exp": (jnp.exp, exp(x)), "log": (jnp.log, 1 / x),
+    }
+    for name, (fn, want) in cases.items():
+        g = jax.grad(scalarize(lambda v: jnp.sum(fn(v))))(x)
+        np.testing.assert_array_equal(np.asarray(g), np.asarray(want), err_msg=name)
+        gb = jax.vmap(jax.grad(scalarize(lambda v: fn(v))))(x)
+        np.testing.assert_array_equal(np.asarray(gb), np.asarray(want), err_msg=name)
+
+
+def test_split_entries_round_trip():
+    tree = ({"a": jnp.arange(6.0).reshape(2, 3)}, jnp.asarray(2.5), jnp.zeros(0), jnp.asarray([1, 2]))
+    flat, rebuild = split_entries(tree)
+    assert len(flat) == 6 + 1 + 0 + 2 and all(e.shape == () for e in flat)
+    for a, b in zip(jax.tree_util.tree_leaves(rebuild(flat)), jax.tree_util.tree_leaves(tree)):
+        assert a.shape == b.shape and a.dtype == b.dtype
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
