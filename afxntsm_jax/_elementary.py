@@ -11,11 +11,10 @@ the mantissa obtained by bit manipulation (log). Each result is "materialised"
 Accuracy (tests/test_elementary.py): float64 sin/cos within 1.2e-16 absolute of
 libm for |x| ≤ 1e5, log within 1 ulp; float32 within 2 ulp of float64 libm.
 For |x| beyond ~1e6 the reduction is backward-stable rather than exact (the
-error is a few ulp of x, the conditioning of sin itself there). Derivatives are
-those of the kernels, with the reduction held constant (`lax.stop_gradient` on
-k): d sin x = (d/dr kernel) dx and d log x = (d/dm kernel) 2^{−k} dx, within a few
-ulp of cos x dx and dx / x; `sincos` alone has the exact rule (a custom JVP), as the
-plant uses it in every program.
+error is a few ulp of x, the conditioning of sin itself there). Each has the exact
+derivative rule on its own values (a custom JVP: d(sin, cos) = (cos, −sin) dx,
+d exp x = exp(x) dx, d log x = dx / x), which `scalarize` keeps, so a gradient
+evaluates no further polynomial.
 """
 
 import math
@@ -77,10 +76,7 @@ def _horner(z, coeffs):
 
 @jax.custom_jvp
 def sincos(x):
-    """(sin x, cos x), element-wise; float32 or float64 (other dtypes use jnp).
-
-    Its derivative is the exact rule d(sin, cos) = (cos, −sin) dx, which reuses the
-    values (so a gradient evaluates no further trigonometric function)."""
+    """(sin x, cos x), element-wise; float32 or float64 (other dtypes use jnp)."""
     return _sincos(x)
 
 

@@ -189,7 +189,11 @@ def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, den
                 y, status = jax.lax.fori_loop(1, se, sub, (y, status))
             return (y, status, m), ((y0_k, out) if dense else None)
 
-        carry0 = (y0, jnp.asarray(OK), m0)
+        # Every carry leaf made to depend on q0 (by a 0 that XLA folds away), so that under vmap
+        # the scan is batched in one pass: its batching rule re-batches the whole body each time
+        # a carry turns out batched (3 passes, 40 % of the scalarised step's trace time).
+        dep = jnp.where(q0[0] == q0[0], 0, 0)
+        carry0 = jax.tree_util.tree_map(lambda x: x + dep.astype(x.dtype), (y0, jnp.asarray(OK), m0))
         if opts.scalarize:  # the carry as entries (see split_entries)
             carry0, rebuild = split_entries(carry0)
             body_arrays = body
