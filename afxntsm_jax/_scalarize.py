@@ -144,7 +144,8 @@ _STRUCTURAL = {
     "rev": lambda e, i: np.flip(i[0], axis=tuple(e.params["dimensions"])),
     "iota": _iota,
     "split": _split,
-    "unstack": lambda e, i: [np.squeeze(x, e.params["axis"]) for x in np.split(i[0], i[0].shape[e.params["axis"]], e.params["axis"])],
+    "unstack": lambda e, i: [np.squeeze(np.take(i[0], [j], e.params["axis"]), e.params["axis"])
+                             for j in range(i[0].shape[e.params["axis"]])],
     "dot_general": _dot_general,
 }
 
@@ -276,7 +277,8 @@ def split_entries(tree):
     """
     leaves, treedef = jax.tree_util.tree_flatten(tree)
     avals = [(np.shape(x), jnp.result_type(x)) for x in leaves]
-    flat = [e for x in leaves for e in (jnp.unstack(jnp.reshape(x, -1)) if np.ndim(x) else [jnp.asarray(x)])]
+    flat = [e for x in leaves for e in (jnp.unstack(jnp.reshape(x, -1)) if np.ndim(x) else [jnp.asarray(x)])
+            if jnp.size(x)]
 
     def rebuild(entries):
         entries, out = iter(entries), []

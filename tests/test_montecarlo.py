@@ -290,9 +290,15 @@ def test_same_seed_identical_and_equal_to_simulate_batch(ref, config):
 
 
 def test_chunk_size_does_not_change_results(ref, config):
-    one = afx.run_montecarlo(config, N, SEED, ("afxntsm",), OPTS, chunk_size=N)
-    # Bitwise for most fields; accumulated sums may differ by a few ulps between vectorisations.
-    _same(ref, one, rtol=1e-12, atol=1e-12)
+    # The same program: bitwise for most fields; accumulated sums may differ by a few ulps
+    # between vectorisations.
+    same = afx.run_montecarlo(config, N, SEED, ("afxntsm",), dataclasses.replace(OPTS, scalarize=False), chunk_size=N)
+    _same(ref, same, rtol=1e-12, atol=1e-12)
+    # By default a chunk of 60 (≥ SCALARIZE_MIN_BATCH per device) runs the scalarised step, the
+    # reference's chunks of 5 the array program: equal to rounding, which the sign(s) switching
+    # amplifies in the chattering (measured: energy 7e-10, chattering 1.1e-7 relative).
+    scal = afx.run_montecarlo(config, N, SEED, ("afxntsm",), OPTS, chunk_size=N)
+    _same(ref, scal, rtol=1e-6, atol=1e-8)
 
 
 def test_resume_in_process_and_manifest(ref, tmp, config):

@@ -1,5 +1,6 @@
 """Closed-loop simulation (SPEC §4, §5, §7): paper numbers, gradients, batching, dtypes, failures."""
 
+import dataclasses
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -141,6 +142,34 @@ def test_batch_equals_loop(batch_inputs):
         for name, a, b in zip(afx.Metrics._fields, res.metrics, sol.metrics):
             assert_allclose(a[i], b, rtol=1e-12, atol=1e-15, err_msg=name)
     assert np.all(res.status == 0)
+
+
+def test_scalarised_program_equals_array_program(batch_inputs):
+    """The scalarised step (simulate_batch's default from SCALARIZE_MIN_BATCH members per device)
+    against the array program: metrics equal to rounding (1e-10 relative; the chattering 1e-6, as
+    a rounding difference can flip sign(s) for a step), and so is the gradient of the mean RMS with
+    respect to θ1 and γ1 (1e-9; reverse mode through both programs)."""
+    sysB, q0s, dq0s = batch_inputs
+    opts = afx.SimOptions(t1=0.5)
+    runs = [afx.simulate_batch(sysB, q0s, dq0s, dataclasses.replace(opts, scalarize=s), system_axis=0)
+            for s in (False, True)]
+    assert np.all(runs[0].status == 0) and np.all(runs[1].status == 0)
+    for name, a, b in zip(afx.Metrics._fields, runs[0].metrics, runs[1].metrics):
+        rtol = 1e-6 if name == "chattering" else 1e-10
+        assert_allclose(b, a, rtol=rtol, atol=1e-15, err_msg=name)
+
+    def mean_rms(gains, scal):
+        s = eqx.tree_at(lambda s: (s.controller.theta1, s.controller.gamma1), sysB,
+                        tuple(jnp.broadcast_to(g, (5,)) for g in gains))
+        o = dataclasses.replace(opts, scalarize=scal)
+        m, _, _ = jax.vmap(lambda s, q, dq: afx.rollout(s, q, dq, o))(s, q0s, dq0s)
+        return jnp.mean(m.rms)
+
+    gains = (jnp.asarray(6.0), jnp.asarray(50.0))
+    ga, gs = (jax.jit(jax.grad(lambda g, s=s: mean_rms(g, s)))(gains) for s in (False, True))
+    for a, b in zip(ga, gs):
+        assert np.isfinite(a) and a != 0
+        assert_allclose(b, a, rtol=1e-9, atol=0)
 
 
 def test_float32_within_one_percent(case2):
