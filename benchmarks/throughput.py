@@ -61,17 +61,28 @@ def jax_batch(q0, dq0, t_f, opts, dtype):
     return lambda: afx.simulate_batch(sysB, jnp.asarray(q0), jnp.asarray(dq0), opts, system_axis=0, dtype=dtype)
 
 
+#: Seconds of every JAX trace (top level), lowering and XLA compilation, as JAX reports them.
+_COMPILE_EVENTS = []
+jax.monitoring.register_event_duration_secs_listener(
+    lambda event, secs, **_: _COMPILE_EVENTS.append(secs) if event.startswith("/jax/core/compile/") else None)
+
+
 def timed(fn, repeat=1):
-    """(first-call seconds, best warm seconds, result)."""
+    """(first-call seconds, best warm seconds, result, compile seconds within the first call).
+
+    Compile time is the sum of JAX's trace, lowering and XLA-compile events of the first call (not
+    first − warm, which also counts the first execution's variance: up to 2× on this machine)."""
+    n = len(_COMPILE_EVENTS)
     t = time.perf_counter()
     out = fn()
     first = time.perf_counter() - t
+    compiled = sum(_COMPILE_EVENTS[n:])
     best = np.inf
     for _ in range(repeat):
         t = time.perf_counter()
         out = fn()
         best = min(best, time.perf_counter() - t)
-    return first, best, out
+    return first, best, out, compiled
 
 
 def scipy_single(q0, t_f, t1, dt):
@@ -112,7 +123,7 @@ def main(argv=None):
     nr = npcl.simulate_rk4(q0, dq0, t_f, t1=t1, dt=dt)
     fine = afx.SimOptions(t1=t1, dt=dt / 4, save_every=4)
     jr_fine = jax_batch(q0[:1], dq0[:1], t_f[:1], fine, jnp.float64)().metrics.rms[0]
-    first, again, sr = timed(lambda: scipy_single(q0[0], t_f[0], t1, dt), repeat=1)
+    first, again, sr, _ = timed(lambda: scipy_single(q0[0], t_f[0], t1, dt), repeat=1)
     scipy_s = min(first, again)  # nothing to compile: both calls count
     agree = {
         "jax_vs_numpy": float(np.max(np.abs(jr / nr - 1))),
@@ -130,16 +141,17 @@ def main(argv=None):
     for B in (1, 256, 4096):
         q0, dq0, t_f = workload(B)
         for name, dtype in (("f64", jnp.float64), ("f32", jnp.float32)):
-            first, warm, _ = timed(jax_batch(q0, dq0, t_f, opts, dtype), repeat=5 if B < 4096 else 3)
+            first, warm, _, compiled = timed(jax_batch(q0, dq0, t_f, opts, dtype), repeat=5 if B < 4096 else 3)
             sps[f"jax_{name}_B{B}"] = B * N / warm
             if B == 4096 and name == "f64":
-                compile_s["forward"] = first - warm
-            log(f"jax {name} B={B}: first {first:.2f} s, warm {warm:.3f} s, {B * N / warm:.3g} traj-steps/s")
+                compile_s["forward"] = compiled
+            log(f"jax {name} B={B}: first {first:.2f} s (compile {compiled:.2f} s), warm {warm:.3f} s, "
+                f"{B * N / warm:.3g} traj-steps/s")
 
     # --- NumPy RK4 vectorised over the batch ------------------------------------------------------
     q0, dq0, t_f = workload(4096)
     n_np = min(N, 1000)  # NumPy's cost per step is constant: time 1 s of simulated time
-    _, np_s, _ = timed(lambda: npcl.simulate_rk4(q0, dq0, t_f, t1=n_np * dt, dt=dt), repeat=2)  # best of 3
+    _, np_s, _, _ = timed(lambda: npcl.simulate_rk4(q0, dq0, t_f, t1=n_np * dt, dt=dt), repeat=2)  # best of 3
     sps["numpy_f64_B4096"] = 4096 * n_np / np_s
     log(f"numpy B=4096: {np_s:.2f} s for {n_np} steps, {sps['numpy_f64_B4096']:.3g} traj-steps/s")
 
@@ -165,11 +177,11 @@ def main(argv=None):
         o = dataclasses.replace(opts, scalarize=scal)
         fwd = jax.jit(lambda g, o=o: loss(g, o))
         grad = jax.jit(jax.grad(lambda g, o=o: loss(g, o)))
-        f_first, f_warm, _ = timed(lambda: jax.block_until_ready(fwd(gains)), repeat=5)
-        g_first, g_warm, grads[program] = timed(lambda: jax.block_until_ready(grad(gains)), repeat=5)
-        detail[program] = {"forward_s": f_warm, "grad_s": g_warm, "compile_grad_s": g_first - g_warm}
+        _, f_warm, _, _ = timed(lambda: jax.block_until_ready(fwd(gains)), repeat=5)
+        _, g_warm, grads[program], g_compiled = timed(lambda: jax.block_until_ready(grad(gains)), repeat=5)
+        detail[program] = {"forward_s": f_warm, "grad_s": g_warm, "compile_grad_s": g_compiled}
         log(f"grad B={B} ({len(names)} gains), {program} program: forward {f_warm:.3f} s, grad {g_warm:.3f} s, "
-            f"ratio {g_warm / f_warm:.2f}, grad compile {g_first - g_warm:.1f} s")
+            f"ratio {g_warm / f_warm:.2f}, grad compile {g_compiled:.1f} s")
     gap = max(float(np.max(np.abs(a - b) / np.abs(b))) for a, b in zip(grads["scalarised"], grads["array"]))
     log(f"gradients of the two programs agree to {gap:.1e} (max relative)")
     if gap > 1e-6:  # rounding differences, grown over T = 10 s of a chattering loop (1e-12 at T = 1 s)
