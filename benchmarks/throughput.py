@@ -6,13 +6,15 @@ Workload: Case 2 (AFxNTSM, fault gain 0.7 on joint 2), q0 uniform within
 ±0.5 rad of the paper's, t_f uniform in [1, 5] s, RK4, dt = 1e-3, T = 10 s
 (``--quick``: T = 1 s). Reported as trajectory-steps per second (B·N / wall
 time of the best of several warm calls, 3–5 for JAX, 3 for NumPy, 2 for scipy: the shared
-machine's speed varies by up to 2× from one second to the next) and as ratios. Before measuring, the harness checks that
-all three implementations agree on the RMS (1e-6 relative, float64).
+machine's speed varies by up to 2× from one second to the next) and as ratios; compile
+times are JAX's own trace, lowering and XLA-compile events of the first call. Before
+measuring, the harness checks that all three implementations agree on the RMS (1e-6
+relative, float64), and that the gradient of the scalarised and of the array program agree.
 
-XLA is configured as the `afxntsm` CLI configures it (`configure_xla_cpu`: one
-XLA device per core, so `simulate_batch` shards each chunk over all cores, and
-512-bit vectors); flags already in XLA_FLAGS are kept. NumPy runs
-single-threaded element-wise ops as a user's script would.
+XLA is configured as the `afxntsm` CLI configures it (`configure_xla_cpu`: `CODEGEN_FLAGS`,
+i.e. 512-bit vectors and each time loop compiled as one kernel, and one XLA device per
+core, so `simulate_batch` shards each chunk over all cores); flags already in XLA_FLAGS
+are kept. NumPy runs single-threaded element-wise ops as a user's script would.
 """
 
 import os
