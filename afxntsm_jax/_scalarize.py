@@ -205,9 +205,8 @@ def _custom_jvp_call(eqn, ins):
         jvp_jaxpr, consts, out_zeros = jvp_fun.call_wrapped(*[False] * (len(ins) - nc))
         args = _unflatten(xs, in_shapes)[nc:] + _unflatten(dxs, in_shapes)[nc:]
         outs = _eval(jvp_jaxpr, consts, args)
-        n_out = len(out_zeros)
-        primal, tangent_nz = outs[:n_out], iter(outs[n_out:])
-        tangent = [_unflatten([jnp.zeros_like(v) for v in o.ravel()], [o.shape])[0] if z else next(tangent_nz)
+        primal, nonzero = outs[:len(out_zeros)], iter(outs[len(out_zeros):])
+        tangent = [np.vectorize(jnp.zeros_like, otypes=[object])(o) if z else next(nonzero)
                    for o, z in zip(primal, out_zeros)]
         return flat(primal), flat(tangent)
 
@@ -277,19 +276,14 @@ def split_entries(tree):
     """
     leaves, treedef = jax.tree_util.tree_flatten(tree)
     avals = [(np.shape(x), jnp.result_type(x)) for x in leaves]
-    flat = [e for x in leaves for e in (jnp.unstack(jnp.reshape(x, -1)) if np.ndim(x) else [jnp.asarray(x)])
-            if jnp.size(x)]
+    flat = [e for x in leaves for e in jnp.unstack(jnp.reshape(x, -1))]
 
     def rebuild(entries):
         entries, out = iter(entries), []
         for shape, dtype in avals:
             part = [next(entries) for _ in range(math.prod(shape))]
-            if not shape:
-                out.append(part[0])
-            elif part:
-                out.append(jnp.reshape(jnp.stack(part), shape))
-            else:  # an empty leaf (e.g. FxNTSM's controller state)
-                out.append(jnp.zeros(shape, dtype))
+            # (an empty leaf, e.g. FxNTSM's controller state, has no entries)
+            out.append(jnp.reshape(jnp.stack(part), shape) if part else jnp.zeros(shape, dtype))
         return jax.tree_util.tree_unflatten(treedef, out)
 
     return flat, rebuild
