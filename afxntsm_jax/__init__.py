@@ -18,6 +18,9 @@ from ._controllers import (
     computed_torque,
 )
 from ._faults import ActuatorFault, gain_fault, no_fault
+from ._io import (
+    CorruptFileError, atomic_write, claim_folder, load_arrays, save_arrays, to_jsonable, write_json, write_text,
+)
 from ._fractional import FractionalOperator
 from ._metrics import Metrics
 from ._montecarlo import MonteCarloResult, plot_distributions, run_montecarlo, summarize
@@ -37,5 +40,5 @@ from ._scenarios import (
 from ._rk4 import RK4
 from ._simulate import STATUS, SimOptions, Solution, Trajectory, cast, rollout, simulate
 from ._sliding import FixedTimeSurface
+from ._version import __version__
 
-__version__ = "0.1.0"

@@ -11,7 +11,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ._metrics import Metrics
-from ._simulate import OK, SimOptions, _check_state, cast, mask_failed, rollout
+from ._simulate import OK, SimOptions, mask_failed, prepare, rollout
 
 
 class BatchResult(NamedTuple):
@@ -90,13 +90,12 @@ def simulate_batch(
     chunk); a chunk of at least `SHARD_MIN_BATCH` members per device is
     sharded over all local devices. The last chunk is padded, so one compilation serves every chunk.
     """
-    n = system.n
-    q0, dq0 = _check_state("q0", q0, n), _check_state("dq0", dq0, n)
-    if q0.ndim != 2 or dq0.shape != q0.shape:
-        raise ValueError(f"q0 and dq0 must both be (B, {n}), got {q0.shape} and {dq0.shape}")
-    if dtype is not None:
-        system, q0, dq0 = cast((system, q0, dq0), dtype)
+    system, q0, dq0 = prepare(system, q0, dq0, dtype, batched=True)
     B = q0.shape[0]
+    if system_axis not in (None, 0):
+        raise ValueError(f"system_axis must be None or 0, got {system_axis!r}")
+    if not (isinstance(chunk_size, int) and chunk_size >= 1):
+        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
     devices = jax.local_devices()
     cs = max(1, min(chunk_size, B))
     if cs < SHARD_MIN_BATCH * len(devices):  # too small to pay for the partitioned execution

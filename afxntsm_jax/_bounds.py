@@ -98,9 +98,11 @@ def _reaching(ctrl: AbstractFixedTimeSMC):
 def _lemma1_on_half_square(a, p, b, q, scale=1.0):
     """Lemma 1 applied to V = ½ x² for ẋ = −a sig^p(x) − b sig^q(x) (eqs. 15, 27):
     V̇ ≤ −2^{(p+1)/2} a V^{(p+1)/2} − 2^{(q+1)/2} b V^{(q+1)/2}; ``scale`` multiplies both
-    gains (eq. 41's (1 − Φ/V_a)^{·} factors enter through a and b)."""
+    gains (eq. 41's (1 − Φ/V_a)^{·} factors enter through a and b). The gains were checked
+    (and named) by the caller; the factors 2^{·} scale^{·} divide the terms rather than multiply
+    a and b, so that huge admissible gains give a small bound instead of overflowing."""
     pv, qv = (p + 1) / 2, (q + 1) / 2
-    return lemma1_bound(2**pv * a * scale**pv, pv, 2**qv * b * scale**qv, qv)
+    return (2.0**-pv * scale**-pv) / (a * (1 - pv)) + (2.0**-qv * scale**-qv) / (b * (qv - 1))
 
 
 def T1(ctrl):

@@ -1,5 +1,7 @@
 """Admissibility checks for gains and options, raised early, naming the value."""
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -41,3 +43,23 @@ def above_one(name, value):
 def array_field(**kwargs):
     """A dataclass field converted to a JAX array (a leaf that grad and vmap reach)."""
     return eqx.field(converter=jnp.asarray, **kwargs)
+
+
+def check_admissible(tree):
+    """Re-runs the construction checks (``__check_init__`` of every class in each module's MRO) of
+    every `eqx.Module` in ``tree``, host-side: a system edited with `eqx.tree_at` (which builds no
+    module anew) is held to the same ranges as a constructed one. Traced leaves are skipped (see
+    `check`); batched leaves are checked element-wise. Raises ValueError naming the field."""
+    if isinstance(tree, eqx.Module):
+        for cls in reversed(type(tree).__mro__):
+            f = cls.__dict__.get("__check_init__")
+            if f is not None:
+                f(tree)
+        for field in dataclasses.fields(tree):
+            check_admissible(getattr(tree, field.name, None))
+    elif isinstance(tree, (list, tuple)):
+        for x in tree:
+            check_admissible(x)
+    elif isinstance(tree, dict):
+        for x in tree.values():
+            check_admissible(x)

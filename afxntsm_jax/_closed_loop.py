@@ -37,6 +37,19 @@ class ClosedLoop(eqx.Module):
     disturbance: Disturbance
     reference: ExponentialReference = paper_reference()
 
+    def __check_init__(self):
+        n = self.plant.n
+        if self.nominal.n != n or self.reference.n != n:
+            raise ValueError(f"plant, nominal model and reference must have the same number of joints, got "
+                             f"{n}, {self.nominal.n}, {self.reference.n}")
+        for name in ("zeta", "gain", "bias"):
+            if jnp.shape(getattr(self.fault, name))[-1:] != (n,):
+                raise ValueError(f"fault_{name} must have {n} entries (one per joint), got shape "
+                                 f"{jnp.shape(getattr(self.fault, name))}")
+        if jnp.shape(self.disturbance.amplitude)[-1:] not in ((n,), ()):
+            raise ValueError(f"disturbance must have {n} entries (one per joint), got shape "
+                             f"{jnp.shape(self.disturbance.amplitude)}")
+
     @property
     def n(self) -> int:
         return self.plant.n

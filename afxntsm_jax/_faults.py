@@ -6,7 +6,6 @@ import jax.numpy as jnp
 from ._checks import check, array_field
 
 
-
 class ActuatorFault(eqx.Module):
     """F = gain ⊙ u + bias, switched on by the time profile f_i (eq. 5).
 
@@ -28,6 +27,7 @@ class ActuatorFault(eqx.Module):
         check("fault_time", self.t_f, lambda v: v >= 0, "fault_time >= 0", allow_inf=True)
         check("fault_zeta", self.zeta, lambda v: v > 0, "fault_zeta > 0", allow_inf=True)
         check("fault_gain", self.gain, lambda v: v > -1, "fault_gain > -1 (total loss at -1)")
+        check("fault_bias", self.bias, lambda v: True, "finite values")
 
     def profile(self, t):
         """f_i(t − t_f) = 0 for t < t_f, else 1 − e^{−ζ_i (t − t_f)} (eq. 5)."""

@@ -4,10 +4,12 @@ Scenarios 0 … n − 1 are cut into chunks [k·c, (k + 1)·c) of ``chunk_size``
 (independent of the device count). Each chunk runs through `simulate_batch`
 (padded to a multiple of the local device count, so one compilation serves
 every chunk; sharded over all local devices) and is saved atomically to
-``out/chunks/CONTROLLER-KKKKKK.npz``. A run that finds chunk files of the same
-run identity (``out/manifest.json``) loads them instead of recomputing them,
-so an interrupted run resumes where it stopped and gives the same
-``results.npz``. Under `jax.distributed` (several processes), process p runs
+``out/chunks/CONTROLLER-KKKKKK.npz`` with its own identity (the run's hash, its
+controller, seed and index range) and the checksum of its arrays. The output
+folder records the run identity (``out/manifest.json``, `claim_folder`): a run
+given the folder of the same run loads the chunks that match it and recomputes
+any other (foreign, truncated or altered: said on stderr), so an interrupted run
+resumes where it stopped and gives the same ``results.npz``. Under `jax.distributed` (several processes), process p runs
 the chunks with task index ≡ p (mod P), then process 0 runs whatever is still
 missing (in reverse order) and assembles the results; ``out`` must be a
 directory shared by all processes.
@@ -24,7 +26,8 @@ import jax
 import numpy as np
 
 from ._batch import simulate_batch
-from ._io import atomic_write
+from ._version import __version__
+from ._io import MANIFEST, CorruptFileError, claim_folder, identity_hash, load_arrays, save_arrays, write_text
 from ._metrics import Metrics
 from ._presets import gain_names, gains, make_controller
 from ._scenarios import ScenarioConfig, sample_inputs, scenario_systems
@@ -43,7 +46,9 @@ SUMMARY_METRICS = {
 #: Units of `SUMMARY_METRICS`, for figures.
 UNITS = {"rms_e1": "rad", "rms_e2": "rad", "post_fault_peak": "rad", "settling_time": "s",
          "max_abs_u": "N·m", "energy": "N²·m²·s"}
-_FORMAT = 1
+_FORMAT = 2
+#: Files a run writes at the top of its output folder.
+OUTPUT_FILES = ("results.npz", "summary.json", "cdf.png", "hist.png")
 
 
 class MonteCarloResult(NamedTuple):
@@ -97,41 +102,45 @@ def _controllers(names, overrides):
     return ctrls
 
 
-def _manifest(config, n, seed, ctrls, opts, chunk_size, dtype):
+def _identity(config, n, seed, ctrls, opts, chunk_size, dtype) -> dict:
+    """Everything the results depend on (the run identity of the output folder and of every chunk)."""
     return dict(
-        format=_FORMAT, n=n, seed=seed, chunk_size=chunk_size, links=config.n_joints, scenario=config.to_dict(),
+        n=n, seed=seed, chunk_size=chunk_size, links=config.n_joints, scenario=config.to_dict(),
         controllers={k: gains(c) for k, c in ctrls.items()}, options=dataclasses.asdict(opts),
         dtype=str(np.dtype(dtype)) if dtype is not None else str(np.dtype(float if jax.config.jax_enable_x64 else np.float32)),
+        program=dict(afxntsm=__version__, jax=jax.__version__, chunk_format=_FORMAT),
     )
 
 
-def _check_manifest(out, manifest):
-    path = os.path.join(out, "manifest.json")
-    text = json.dumps(manifest, sort_keys=True, indent=1)
-    if os.path.exists(path):
-        with open(path) as f:
-            old = json.load(f)
-        old.setdefault("links", 2)  # manifests written before n-link arms
-        if old != json.loads(text):
-            diff = sorted(k for k in set(old) | set(manifest) if old.get(k) != json.loads(text).get(k))
-            raise ValueError(f"{out} holds chunks of a different run (differs in: {', '.join(diff)}); "
-                             f"use another output directory or delete {out}")
-    else:
-        atomic_write(path, lambda f: f.write(text.encode()))
+def _wait_for_manifest(out, run_id, timeout=600.0):
+    """A worker process of a multi-process run waits until process 0 has claimed ``out`` for this run."""
+    path, deadline = os.path.join(out, MANIFEST), time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with open(path, encoding="utf-8") as f:
+                if json.load(f).get("run_id") == run_id:
+                    return
+        except (OSError, ValueError):
+            pass
+        time.sleep(0.1)
+    raise ValueError(f"{path}: process 0 did not claim {out} for this run within {timeout:g} s")
 
 
-def _load_chunk(path, size):
-    try:
-        with np.load(path) as z:
-            status = z["status"]
-            metrics = Metrics(**{k: z[k] for k in Metrics._fields})
-    except (OSError, KeyError, ValueError):
+def _load_chunk(path, size, expected):
+    """(metrics, status) of a chunk file of this run and slice, or None (missing, or said why on stderr)."""
+    if not os.path.lexists(path):
         return None
-    return (metrics, status) if status.shape == (size,) else None
-
-
-def _save_chunk(path, metrics, status):
-    atomic_write(path, lambda f: np.savez(f, status=status, **metrics._asdict()))
+    try:
+        z, _ = load_arrays(path, expected)
+        metrics = Metrics(**{k: z[k] for k in Metrics._fields})
+        status = z["status"]
+        if status.shape != (size,) or any(np.shape(x)[:1] != (size,) for x in metrics):
+            raise CorruptFileError(path, f"holds {status.shape} members, expected {size}")
+    except (CorruptFileError, KeyError) as err:
+        reason = err if isinstance(err, CorruptFileError) else f"{path}: has no array {err}"
+        print(f"monte carlo: {reason}; recomputing it", file=sys.stderr)
+        return None
+    return metrics, status
 
 
 def _run_chunk(inputs, sl, padded, controller, base, opts, dtype):
@@ -157,6 +166,7 @@ def run_montecarlo(
     base=None,
     dtype=None,
     progress: bool = False,
+    force: bool = False,
 ):
     """Runs n scenarios of ``seed`` for each controller; returns a `MonteCarloResult`.
 
@@ -164,7 +174,10 @@ def run_montecarlo(
     ``config.n_joints`` joints (``base``, default as in `scenario_systems`).
     ``gains_override`` ({name: value}) applies to every controller having that
     gain. ``out``: a directory for chunks (resume), ``results.npz`` and
-    ``summary.json``; without it nothing is written and nothing resumes.
+    ``summary.json``; without it nothing is written and nothing resumes. ``out`` must be new,
+    empty or hold this same run (then it resumes: every chunk file carries the run identity, its
+    controller and index range and a checksum, and one that does not match is recomputed, said
+    on stderr); ``force`` takes over a folder of another run or command.
     Under several JAX processes, only process 0 returns a result (others
     return None after their share of chunks).
     """
@@ -189,17 +202,25 @@ def run_montecarlo(
     if pc > 1 and out is None:
         raise ValueError("a multi-process run needs an output directory shared by all processes")
 
-    chunk_dir = None
+    chunk_dir, run_id = None, None
     if out is not None:
+        identity = _identity(config, n, seed, ctrls, opts, chunk_size, dtype)
+        run_id = identity_hash(identity)
         chunk_dir = os.path.join(out, "chunks")
-        os.makedirs(chunk_dir, exist_ok=True)
-        _check_manifest(out, _manifest(config, n, seed, ctrls, opts, chunk_size, dtype))
+        if pi == 0:
+            claim_folder(out, "montecarlo", identity, force=force, files=OUTPUT_FILES, subfolders=("chunks",))
+        else:
+            _wait_for_manifest(out, run_id)
     path = lambda name, k: os.path.join(chunk_dir, f"{name}-{k:06d}.npz")  # noqa: E731
+
+    def load(name, k, sl):
+        expected = dict(run_id=run_id, controller=name, start=sl.start, stop=sl.stop, seed=seed)
+        return _load_chunk(path(name, k), sl.stop - sl.start, expected)
 
     done = {}
     if chunk_dir is not None:
         for name, k, sl in tasks:
-            got = _load_chunk(path(name, k), sl.stop - sl.start) if os.path.exists(path(name, k)) else None
+            got = load(name, k, sl)
             if got is not None:
                 done[name, k] = got
     mine = [t for i, t in enumerate(tasks) if i % pc == pi and (t[0], t[1]) not in done]
@@ -214,8 +235,8 @@ def run_montecarlo(
 
     def work(todo, skip_existing):
         for name, k, sl in todo:
-            if skip_existing and (name, k) not in done and os.path.exists(path(name, k)):
-                got = _load_chunk(path(name, k), sl.stop - sl.start)
+            if skip_existing and (name, k) not in done:
+                got = load(name, k, sl)
                 if got is not None:
                     done[name, k] = got
                     continue
@@ -223,7 +244,9 @@ def run_montecarlo(
                 bar.set_postfix_str(f"{name} chunk {k + 1}/{len(bounds)}", refresh=False)
             res = _run_chunk(inputs, sl, padded, ctrls[name], base, opts, dtype)
             if chunk_dir is not None:
-                _save_chunk(path(name, k), *res)
+                metrics, status = res
+                save_arrays(path(name, k), dict(status=status, **metrics._asdict()),
+                            dict(run_id=run_id, controller=name, start=sl.start, stop=sl.stop, seed=seed))
             done[name, k] = res
             if bar is not None:
                 bar.update(sl.stop - sl.start)
@@ -268,9 +291,8 @@ def save_results(result: MonteCarloResult, out):
         arrays.update({f"{name}.{k}": v for k, v in result.metrics[name]._asdict().items()})
         arrays[f"{name}.status"] = result.status[name]
     os.makedirs(out, exist_ok=True)
-    atomic_write(os.path.join(out, "results.npz"), lambda f: np.savez(f, **arrays))
-    text = json.dumps(result.summary, indent=2, allow_nan=False) + "\n"  # stats hold no NaN/inf
-    atomic_write(os.path.join(out, "summary.json"), lambda f: f.write(text.encode()))
+    save_arrays(os.path.join(out, "results.npz"), arrays)
+    write_text(os.path.join(out, "summary.json"), json.dumps(result.summary, indent=2, allow_nan=False) + "\n")
 
 
 def plot_distributions(result: MonteCarloResult, out) -> list:
@@ -280,9 +302,9 @@ def plot_distributions(result: MonteCarloResult, out) -> list:
     Runs without a finite value (never settled, no fault within T) are left
     out, so a CDF ends at the fraction of runs that have one.
     """
-    from .plotting import _mpl
+    from .plotting import pyplot, save_figure
 
-    plt = _mpl()
+    plt = pyplot()
     names = result.controllers
     vals = {}
     for name in names:
@@ -320,7 +342,6 @@ def plot_distributions(result: MonteCarloResult, out) -> list:
         fig.suptitle(f"Monte Carlo {what}: {n} scenarios, seed {result.summary['seed']}")
         fig.tight_layout()
         p = os.path.join(out, f"{kind}.png")
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
+        save_figure(fig, p, dpi=110)
         paths.append(p)
     return paths

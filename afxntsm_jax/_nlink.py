@@ -60,7 +60,7 @@ class NLinkArm(eqx.Module):
                 raise ValueError(f"{name} must have the shape of m {shape} (one entry per link), "
                                  f"got shape {jnp.shape(getattr(self, name))}")
             positive(name, getattr(self, name))
-        if jnp.ndim(self.g) != 0:
+        if jnp.shape(self.g) != shape[:-1]:  # a scalar (or one per member of a batched arm)
             raise ValueError(f"g must be a scalar, got shape {jnp.shape(self.g)}")
         check("g", self.g, lambda v: v >= 0, "g >= 0")
 

@@ -5,6 +5,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._checks import check
+
 
 def _coefficients(v) -> tuple:
     return tuple(float(x) for x in np.ravel(np.asarray(v, dtype=float)))
@@ -55,6 +57,9 @@ class Disturbance(eqx.Module):
     """T_d(t) = amplitude ⊙ (1 − e^{−t}) N·m (§6: amplitude = (1, 1))."""
 
     amplitude: jnp.ndarray = eqx.field(converter=jnp.asarray)
+
+    def __check_init__(self):
+        check("disturbance", self.amplitude, lambda v: True, "finite values")
 
     def __call__(self, t):
         return self.amplitude * (1 - jnp.exp(-t))

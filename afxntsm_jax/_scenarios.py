@@ -97,6 +97,9 @@ class Distribution:
             raise ValueError(f"{name}: dist = {kind!r} needs {', '.join(missing)}")
         args = {}
         for k, v in spec.items():
+            if isinstance(v, (bool, str)) or (isinstance(v, list) and any(isinstance(x, (bool, str, list, dict))
+                                                                          for x in v)):
+                raise ValueError(f"{name}.{k} must be a number or a list of numbers, got {v!r}")
             try:
                 a = np.asarray(v, dtype=float)
             except (TypeError, ValueError):
@@ -211,22 +214,40 @@ class ScenarioConfig:
         return {k: d.to_spec() for k, d in self.dists}
 
 
-def load_config(path, n_joints: int | None = None) -> tuple[ScenarioConfig, dict]:
+def read_toml(path) -> dict:
+    """A TOML file as a dict; ValueError naming the file if it is not UTF-8 or not TOML (OSError if unreadable)."""
+    with open(path, "rb") as f:
+        data = f.read()
+    try:
+        return tomllib.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{path}: not UTF-8 text (byte {err.start})") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"{path}: not valid TOML: {err}") from None
+
+
+def load_config(path, n_joints: int | None = None, *, check_run=None) -> tuple[ScenarioConfig, dict]:
     """Reads a Monte Carlo TOML file: ``[scenario.NAME]`` tables and an optional ``[run]`` table.
 
     Returns (scenario config for ``n_joints`` joints, default ``[run] links`` or 2; run
-    options dict as written in the file).
+    options dict as written in the file, passed first to ``check_run(run, path)`` if given).
+    Errors name the file and the key.
     """
-    with open(path, "rb") as f:
-        try:
-            doc = tomllib.load(f)
-        except tomllib.TOMLDecodeError as err:
-            raise ValueError(f"{path}: not valid TOML: {err}") from None
+    doc = read_toml(path)
     unknown = sorted(set(doc) - {"run", "scenario"})
     if unknown:
         raise ValueError(f"{path}: unknown table(s) {', '.join(unknown)} (expected [run] and [scenario.NAME])")
+    for table in ("run", "scenario"):
+        if not isinstance(doc.get(table, {}), dict):
+            raise ValueError(f"{path}: {table} must be a table ([{table}]), got {doc[table]!r}")
     run = dict(doc.get("run", {}))
-    return ScenarioConfig.from_dict(doc.get("scenario", {}), run.get("links", 2) if n_joints is None else n_joints), run
+    if check_run is not None:
+        check_run(run, path)
+    links = run.get("links", 2) if n_joints is None else n_joints
+    try:
+        return ScenarioConfig.from_dict(doc.get("scenario", {}), links), run
+    except ValueError as err:
+        raise ValueError(f"{path}: [scenario] {err}") from None
 
 
 def parse_sample_flag(item: str) -> tuple[str, Any]:

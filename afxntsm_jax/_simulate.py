@@ -10,6 +10,7 @@ same metrics on the saved grid.
 
 import dataclasses
 import math
+import os
 from typing import NamedTuple
 
 import diffrax
@@ -19,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _metrics
-from ._checks import check
+from ._checks import check, check_admissible
 from ._closed_loop import ClosedLoop, Outputs
 from ._rk4 import RK4
 from ._scalarize import scalarize, split_entries
@@ -33,6 +34,13 @@ _SOLVERS = {
     "ralston": diffrax.Ralston, "rk4": RK4, "bosh3": diffrax.Bosh3,
     "tsit5": diffrax.Tsit5, "dopri5": diffrax.Dopri5, "dopri8": diffrax.Dopri8,
 }
+
+
+#: Solvers with an embedded error estimate (usable with ``adaptive=True``).
+ADAPTIVE_SOLVERS = tuple(k for k, v in _SOLVERS.items() if getattr(getattr(v, "tableau", None), "b_error", None)
+                         is not None)
+#: Most integration steps of one run (the step counter is a 32-bit integer).
+MAX_STEPS = 2**31 - 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,11 +88,22 @@ class SimOptions:
         self.n_outputs  # t1 must be a whole number of output intervals
         if self.solver not in _SOLVERS:
             raise ValueError(f"unknown solver {self.solver!r}; choose from {', '.join(_SOLVERS)}")
+        if self.adaptive and self.solver not in ADAPTIVE_SOLVERS:
+            raise ValueError(f"solver {self.solver!r} has no error estimate for adaptive steps; choose from "
+                             f"{', '.join(ADAPTIVE_SOLVERS)}")
+        for name in ("rtol", "atol", "divergence_bound"):
+            check(name, getattr(self, name), lambda v: v > 0, f"{name} > 0")
+        if not isinstance(self.max_steps, int) or not 1 <= self.max_steps <= MAX_STEPS:
+            raise ValueError(f"max_steps must be an integer in 1..{MAX_STEPS}, got {self.max_steps!r}")
 
     @property
     def n_steps(self) -> int:
-        """Integration steps in [0, t1]."""
-        n = round(self.t1 / self.dt)
+        """Integration steps in [0, t1] (at most `MAX_STEPS`)."""
+        ratio = self.t1 / self.dt
+        if not ratio <= MAX_STEPS:
+            raise ValueError(f"t_final / dt = {self.t1:g} / {self.dt:g} = {ratio:.3g} steps: more than the "
+                             f"{MAX_STEPS} a run can take")
+        n = round(ratio)
         if not math.isclose(n * self.dt, self.t1, rel_tol=1e-9):
             raise ValueError(f"t_final = {self.t1} must be a whole number of steps dt = {self.dt}")
         return n
@@ -153,7 +172,8 @@ def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, den
     ``opts.divergence_bound`` is frozen at its last good state and flagged, so
     it never produces NaN.
     """
-    dtype = jnp.result_type(q0)
+    system, q0, dq0 = prepare(system, q0, dq0)
+    dtype = q0.dtype
     N, dt, se, dt_out = opts.n_outputs, opts.dt, opts.save_every, opts.dt_out
     y0 = system.initial_state(q0, dq0)
     y0 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), y0)
@@ -272,12 +292,36 @@ class Solution(NamedTuple):
     trajectory: Trajectory
 
 
-def _check_state(name, x, n):
-    x = jnp.asarray(x)
-    if x.shape[-1:] != (n,):
-        raise ValueError(f"{name} must have {n} entries (one per joint), got shape {tuple(x.shape)}")
+def _check_state(name, x, n, batched=False):
+    """``x`` as a floating-point array of shape (n,) (or (B, n) when ``batched``), finite, named in errors.
+
+    Integers are cast to the default float type; bool, complex and non-numeric values are refused."""
+    try:
+        x = jnp.asarray(x)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be an array of real numbers, got {type(x).__name__}") from None
+    if x.dtype == bool or not (jnp.issubdtype(x.dtype, jnp.floating) or jnp.issubdtype(x.dtype, jnp.integer)):
+        raise ValueError(f"{name} must hold real numbers, got dtype {x.dtype}")
+    if not jnp.issubdtype(x.dtype, jnp.floating):
+        x = x.astype(jnp.result_type(float))
+    want = f"(B, {n})" if batched else f"({n},)"
+    if x.ndim != (2 if batched else 1) or x.shape[-1] != n:
+        raise ValueError(f"{name} must have shape {want} (one entry per joint), got shape {tuple(x.shape)}")
     check(name, x, lambda v: np.isfinite(v), "finite values")
     return x
+
+
+def prepare(system: ClosedLoop, q0, dq0, dtype=None, *, batched=False):
+    """(system, q0, dq0) checked and in one floating dtype: ``dtype``, else that of q0 and dq0 together.
+
+    The whole system is held to its construction checks (`check_admissible`, host-side, skipped for
+    traced values), q0 and dq0 to `_check_state`."""
+    check_admissible(system)
+    q0, dq0 = _check_state("q0", q0, system.n, batched), _check_state("dq0", dq0, system.n, batched)
+    if batched and q0.shape != dq0.shape:
+        raise ValueError(f"q0 and dq0 must have the same shape (B, {system.n}), got {q0.shape} and {dq0.shape}")
+    dtype = jnp.result_type(q0, dq0) if dtype is None else dtype
+    return cast((system, q0, dq0), dtype)
 
 
 @eqx.filter_jit
@@ -289,11 +333,41 @@ def simulate(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, dt
     """One trajectory with dense outputs on the grid (jit-compiled once per shape/options).
 
     ``dtype`` (e.g. ``jnp.float32``) casts the system and initial state; by
-    default the dtype of ``q0`` (float64 when x64 is enabled) is used.
+    default the floating dtype of ``q0`` and ``dq0`` is used (integers: the default
+    float, float64 when x64 is enabled). A run whose dense outputs would not fit in
+    memory is refused before it starts, with the estimate.
     """
-    q0, dq0 = _check_state("q0", q0, system.n), _check_state("dq0", dq0, system.n)
-    if dtype is not None:
-        system, q0, dq0 = cast((system, q0, dq0), dtype)
+    system, q0, dq0 = prepare(system, q0, dq0, dtype)
+    _check_dense_memory(system, q0, dq0, opts)
     metrics, status, traj = _rollout_dense(system, q0, dq0, opts)
     traj = jax.tree_util.tree_map(np.asarray, traj)
     return Solution(mask_failed(metrics, status), STATUS[int(status)], traj)
+
+
+def _available_memory() -> int:
+    """Bytes of memory available now (MemAvailable on Linux, else the physical size)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return 2**63
+
+
+def _check_dense_memory(system, q0, dq0, opts):
+    """Refuses a dense run whose outputs (state and `Outputs` at every grid point, about three copies
+    while the scan stacks and the trajectory is assembled) exceed the memory available now."""
+    y = system.initial_state(q0, dq0)
+    out = jax.eval_shape(lambda y: system.evaluate(jnp.zeros((), q0.dtype), y)[1], y)
+    per_point = sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree_util.tree_leaves((y, out)))
+    need = 3 * per_point * (opts.n_outputs + 1)
+    have = _available_memory()
+    if need > have:
+        raise ValueError(f"the dense trajectory of {opts.n_outputs + 1} points needs about {need / 2**30:.3g} GiB, "
+                         f"more than the {have / 2**30:.3g} GiB available: shorten t_final, raise dt or save_every, "
+                         f"or use simulate_batch (metrics only)")

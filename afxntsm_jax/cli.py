@@ -23,8 +23,8 @@ COMMANDS = {
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):
-        self.print_usage(sys.stderr)
-        self.exit(2, f"afxntsm: error: {message}\n")
+        """One line naming the flag and the value (argparse would print the whole usage first)."""
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -71,21 +71,44 @@ def run() -> int:
     return main()
 
 
+def _os_error(err: OSError) -> str:
+    """'Permission denied: /etc/x' rather than '[Errno 13] Permission denied: ...'."""
+    where = " -> ".join(str(f) for f in (err.filename, err.filename2) if f is not None)
+    what = err.strerror or str(err)
+    return f"{what}: {where}" if where else what
+
+
 def main(argv=None) -> int:
+    """Runs one subcommand. Exit codes: 0 done; 1 a simulation failed (its status is reported);
+    2 bad input or an unusable file or folder (one line naming it); 3 an internal error (one line;
+    AFXNTSM_DEBUG=1 shows the traceback); 130 interrupted."""
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # bad flags (one line, code 2) or --help (0)
+        return int(exc.code or 0)
+    fail = lambda msg, code=2: print(f"afxntsm {args.command}: error: {msg}", file=sys.stderr) or code  # noqa: E731
     try:
         return int(args.run(args) or 0)
-    except (ValueError, FileNotFoundError, FileExistsError) as err:
-        print(f"afxntsm {args.command}: error: {err}", file=sys.stderr)
-        return 2
     except BrokenPipeError:
         return 1
+    except (ValueError, OverflowError) as err:
+        return fail(err)
+    except OSError as err:
+        return fail(_os_error(err))
+    except MemoryError:
+        return fail("out of memory; use a shorter horizon, a larger step or smaller chunks")
     except KeyboardInterrupt:
         print(f"afxntsm {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as err:  # noqa: BLE001  (a bug: still one line, never a traceback, unless debugging)
+        if os.environ.get("AFXNTSM_DEBUG"):
+            raise
+        first = str(err).strip().splitlines()[0] if str(err).strip() else ""
+        return fail(f"internal error ({type(err).__name__}: {first}); please report it, and rerun with "
+                    f"AFXNTSM_DEBUG=1 for the traceback", 3)
 
 
 if __name__ == "__main__":

@@ -1,9 +1,18 @@
-"""Figures of trajectories (matplotlib, imported lazily; PNG output)."""
+"""Figures (matplotlib, imported lazily): trajectories, and `save_figure`, through which every figure
+of the package is written."""
+
+import os
 
 import numpy as np
 
+from ._io import atomic_write
 
-def _mpl():
+#: Figure formats by file suffix.
+FORMATS = ("png", "pdf", "svg")
+
+
+def pyplot():
+    """matplotlib.pyplot on the non-interactive Agg backend."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -12,9 +21,26 @@ def _mpl():
     return plt
 
 
+def figure_format(path, what="figure") -> str:
+    """The format named by the suffix of ``path`` (one of `FORMATS`); ValueError naming ``what`` otherwise."""
+    fmt = os.path.splitext(str(path))[1].lstrip(".").lower()
+    if fmt not in FORMATS:
+        raise ValueError(f"{what} {str(path)!r} must end in {', '.join('.' + f for f in FORMATS)}")
+    return fmt
+
+
+def save_figure(fig, path, *, dpi=110):
+    """Writes ``fig`` to exactly ``path`` (format from its suffix), atomically, and closes it."""
+    fmt = figure_format(path)
+    try:
+        atomic_write(path, lambda f: fig.savefig(f, format=fmt, dpi=dpi))
+    finally:
+        pyplot().close(fig)
+
+
 def plot_trajectory(sol, path, *, title="", t_f=None):
     """2×4 grid: per joint, q vs q_d (rad), e (rad), u (N·m), s; fault time marked."""
-    plt = _mpl()
+    plt = pyplot()
     tr = sol.trajectory
     t, o = np.asarray(tr.t), tr.outputs
     n = tr.q.shape[-1]
@@ -42,5 +68,4 @@ def plot_trajectory(sol, path, *, title="", t_f=None):
                 ax.set_xlabel("time (s)")
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)

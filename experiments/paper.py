@@ -8,7 +8,6 @@ module only runs them and draws.
     python -m experiments.paper --out paper_out      # or: afxntsm paper --out paper_out
 """
 
-import json
 import os
 import sys
 import time
@@ -16,8 +15,8 @@ import time
 import numpy as np
 
 import afxntsm_jax as afx
+from afxntsm_jax.plotting import pyplot, save_figure
 from afxntsm_jax._bounds import T1, T2, T10
-from afxntsm_jax.commands._common import to_jsonable
 
 #: RMS of e1, e2 over 10 s reported in §6.2 (rad). Case 1 has no reported RMS.
 PAPER_RMS = {"afxntsm": [0.0294, 0.0208], "afontsm": [0.0320, 0.0237]}
@@ -53,14 +52,6 @@ def simulate_cases(opts=afx.SimOptions()):
 # ----------------------------------------------------------------------------- drawing
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
 
 def _mark_fault(ax, label=True):
     ax.axvline(T_F, color="0.4", ls=":", lw=1.2, label=f"fault, t_f = {T_F:g} s" if label else None)
@@ -74,7 +65,7 @@ def _positive(y):
 def _two_panel(path, title, top, bottom, *, fault, ylabels, bottom_log=False, xlim_bottom=None):
     """Top: full horizon; bottom: a zoomed window or a log-scale view. ``top``/``bottom``:
     lists of (t, y, controller-or-label, style-overrides)."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(2, 1, figsize=(7.5, 6.2), gridspec_kw=dict(height_ratios=[3, 2]))
     for ax, series, ylabel in zip(axes, (top, bottom), ylabels):
         for t, y, label, kw in series:
@@ -95,8 +86,7 @@ def _two_panel(path, title, top, bottom, *, fault, ylabels, bottom_log=False, xl
     axes[0].legend(loc="best", fontsize=9)
     axes[0].set_title(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 def _autoscale_y(ax, series, xlim):
@@ -163,7 +153,7 @@ def draw_figures(runs, out):
 
 def _draw_adaptive(t, case2, path):
     """Figure 17: Ξ̂1, Ξ̂2, Ξ̂3 (eq. 32) of both adaptive controllers."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(7.5, 7.5), sharex=True)
     units = ("rad/s²", "1/s²", "1/rad")  # Ξ1 + Ξ2‖q‖ + Ξ3‖q̇‖² is an acceleration, rad/s²
     for i, ax in enumerate(axes):
@@ -177,8 +167,7 @@ def _draw_adaptive(t, case2, path):
     axes[-1].set_xlim(0, t[-1])
     axes[0].set_title("Fig. 17 — Case 2: adaptive estimates Ξ̂ (eq. 32), λ1 = λ2 = λ3 = 20")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
     return path
 
 
@@ -232,9 +221,16 @@ def rms_table(summary) -> str:
     return "\n".join(rows) + "\n"
 
 
-def run(out, *, figures=True) -> dict:
-    """Runs both cases, writes figures, rms_table.md and summary.json into ``out``; returns the summary."""
-    os.makedirs(out, exist_ok=True)
+#: Files `run` writes (figures 3–17 when drawn, the table and the summary).
+OUTPUT_FILES = (*(f"fig{k:02d}.png" for k in range(3, 18)), "rms_table.md", "summary.json")
+
+
+def run(out, *, figures=True, force=False) -> dict:
+    """Runs both cases, writes figures, rms_table.md and summary.json into ``out``; returns the summary.
+
+    ``out`` is claimed first (`afx.claim_folder`: refused if it holds another command's outputs,
+    unless ``force``)."""
+    afx.claim_folder(out, "paper", dict(figures=figures), force=force, files=OUTPUT_FILES)
     _log("simulating Case 1 and Case 2 (RK4, dt = 1e-3 s, T = 10 s)...")
     runs = simulate_cases()
     summary = summarize(runs)
@@ -243,10 +239,8 @@ def run(out, *, figures=True) -> dict:
         for p in draw_figures(runs, out):
             _log(f"  wrote {p}")
     table = rms_table(summary)
-    with open(os.path.join(out, "rms_table.md"), "w") as f:
-        f.write(table)
-    with open(os.path.join(out, "summary.json"), "w") as f:
-        json.dump(to_jsonable(summary), f, indent=2)  # NaN / inf → null, as on stdout
+    afx.write_text(os.path.join(out, "rms_table.md"), table)
+    afx.write_json(os.path.join(out, "summary.json"), summary)  # NaN / inf → null, as on stdout
     _log(f"wrote {os.path.join(out, 'rms_table.md')} and summary.json")
     return summary
 

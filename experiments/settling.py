@@ -20,7 +20,6 @@ Run: ``afxntsm settling --out DIR`` (or ``python -m experiments.settling --out D
 """
 
 import dataclasses
-import json
 import math
 import os
 import sys
@@ -32,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import afxntsm_jax as afx
+from afxntsm_jax.plotting import pyplot, save_figure
 
 #: Unit directions of e0 in the ∞-norm: each joint alone (both signs) and both together.
 DIRECTIONS = ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1))
@@ -225,19 +225,11 @@ def summarize(res: dict, cfg: StudyConfig, bounds: dict | None, reference_T10: f
     return out
 
 
-def _mpl():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
 
 def plot_settling(fx: dict, nt: dict, bounds: dict, controller, cfg: StudyConfig, path):
     """Settling and reaching time against ‖e0‖_∞ (log axis) with the bound lines, plus the
     exact sliding-phase laws (`afx.scalar_settling_time`, `afx.finite_time_settling`) to 1e6 rad."""
-    plt = _mpl()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(17, 5.2))
     # (label, results, colour, marker, x offset factor: the two controllers side by side)
     styles = (("FxNTSM", fx, "tab:blue", "o", 1 / 1.08), ("NTSM (finite-time)", nt, "tab:orange", "s", 1.08))
@@ -289,13 +281,12 @@ def plot_settling(fx: dict, nt: dict, bounds: dict, controller, cfg: StudyConfig
                  f"fault F = (0, {cfg.fault_gain:g} u{cfg.fault_joint}) at t_f ∈ "
                  f"{{{', '.join('none' if not np.isfinite(t) else f'{t:g}' for t in cfg.fault_times)}}} s")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def plot_margin(panels: list, cfg: StudyConfig, path):
     """Assumption-1 margin Ξ1 + Ξ2‖q‖ + Ξ3‖q̇‖² − ‖Ξ̃‖ over time (symlog), one panel per fault time."""
-    plt = _mpl()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(panels), figsize=(7 * len(panels), 5), squeeze=False, sharey=True)
     cmap = plt.get_cmap("viridis")
     for ax, (title, t_f, (dt, traces)) in zip(axes[0], panels):
@@ -313,8 +304,7 @@ def plot_margin(panels: list, cfg: StudyConfig, path):
     fig.suptitle(f"FxNTSM: Assumption 1 (eq. 9) holds where the margin is ≥ 0 "
                  f"(minimum over each {cfg.dense_every:g} ms shown)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def _bounds_floats(controller) -> dict:
@@ -330,15 +320,21 @@ def controllers(gains: dict | None = None):
     return fx, nt
 
 
+#: Files `run_study` writes.
+OUTPUT_FILES = ("settling.png", "assumption1_margin.png", "settling.json", "settling.npz")
+
+
 def run_study(out_dir, cfg: StudyConfig = StudyConfig(), gains: dict | None = None, *,
-              check_dt: bool = False, progress: bool = False) -> dict:
+              check_dt: bool = False, progress: bool = False, force: bool = False) -> dict:
     """The whole study: sweeps, summary, settling.json, settling.npz and the two figures.
 
     ``check_dt`` reruns both sweeps at half the step and reports how much the results move.
+    ``out_dir`` is claimed first (`afx.claim_folder`, ``force`` to take over another run's folder).
     """
-    os.makedirs(out_dir, exist_ok=True)
     t_start = time.time()
     fx_ctrl, nt_ctrl = controllers(gains)
+    identity = dict(study=dataclasses.asdict(cfg), gains=afx.gains(fx_ctrl), check_dt=check_dt)
+    afx.claim_folder(out_dir, "settling", identity, force=force, files=OUTPUT_FILES)
     bounds = _bounds_floats(fx_ctrl)
     fx = run_sweep(fx_ctrl, cfg, progress=progress)
     nt = run_sweep(nt_ctrl, cfg, progress=progress)
@@ -369,13 +365,10 @@ def run_study(out_dir, cfg: StudyConfig = StudyConfig(), gains: dict | None = No
     plot_margin(traces, cfg, files["margin_png"])
     arrays = {f"{name}_{k}": v for name, r in (("fxntsm", fx), ("ntsm", nt)) for k, v in r.items()}
     arrays.update({f"half_dt_{name}_{k}": v for name, r in halved.items() for k, v in r.items()})
-    np.savez(files["npz"], **arrays)
+    afx.save_arrays(files["npz"], arrays)
     summary["files"] = files
     summary["wall_s"] = time.time() - t_start
-    from afxntsm_jax.commands._common import to_jsonable
-
-    with open(files["json"], "w") as f:
-        json.dump(to_jsonable(summary), f, indent=2)
+    afx.write_json(files["json"], summary)
     return summary
 
 

@@ -21,7 +21,7 @@ from conftest import run_cli
         (["--set", "theta1"], "theta1"),
         (["--dt", "0"], "dt"),
         (["--dt", "-1e-3"], "dt"),
-        (["--t-final", "0"], "t_final"),
+        (["--t-final", "0"], "--t-final"),
         (["--q0", "nan", "1"], "q0"),
         (["--controller", "pid"], "pid"),
         (["--fault-joint", "3"], "fault-joint"),

@@ -145,13 +145,15 @@ def _cli_subprocess(args, env_extra=None):
 
 
 def _assert_same_npz(path_a, path_b, *, rtol, atol):
-    with np.load(path_a) as a, np.load(path_b) as b:
-        assert sorted(a.files) == sorted(b.files)
-        for k in a.files:
-            if a[k].dtype.kind in "fc":
-                assert_allclose(a[k], b[k], rtol=rtol, atol=atol, err_msg=k)
-            else:
-                np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    """The arrays of two results.npz files (their headers hold the checksum of those arrays)."""
+    a, _ = afx.load_arrays(path_a)
+    b, _ = afx.load_arrays(path_b)
+    assert sorted(a) == sorted(b)
+    for k in a:
+        if a[k].dtype.kind in "fc":
+            assert_allclose(a[k], b[k], rtol=rtol, atol=atol, err_msg=k)
+        else:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
 def _same(ra, rb, *, rtol, atol, name="afxntsm"):
@@ -339,6 +341,36 @@ def test_killed_run_resumes_to_same_results(ref, tmp, launched):
     _assert_same_npz(tmp / "killed" / "results.npz", tmp / "ref" / "results.npz", rtol=0, atol=0)
 
 
+#: Kill points (K-th write of a matching file, phase), drawn once from a seeded RNG over the 12 chunk
+#: writes and the results file; one run is killed at each in turn, each resuming the one before.
+_RNG = np.random.default_rng(1)
+KILL_POINTS = [(r"^afxntsm-\d+\.npz$", int(k), ph) for k, ph in
+               zip(_RNG.integers(1, 5, 4), ("during", "before", "after", "during"))]
+KILL_POINTS.append((r"^results\.npz$", 1, "during"))
+
+
+def test_sigkill_at_five_points_resumes_bitwise(ref, tmp):
+    """SIGKILL at each of `KILL_POINTS` (through tests/_crash.py, 5 runs, each resuming the last;
+    two kills in the middle of a chunk write, one in the middle of the results), then a run to the end:
+    the results equal the uninterrupted run bitwise, and no temporary file is left."""
+    out = tmp / "killed5"
+    args = ["montecarlo", "--config", str(tmp / "mc.toml"), "--out", str(out), *CLI_ARGS]
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1")
+    crash = os.path.join(ROOT, "tests", "_crash.py")
+    n_chunks = []
+    for pattern, k, phase in KILL_POINTS:
+        p = subprocess.run([sys.executable, crash, pattern, str(k), phase, *args], cwd=ROOT, env=env,
+                           capture_output=True, text=True, timeout=300)
+        assert p.returncode == -signal.SIGKILL, p.stderr[-2000:]
+        n_chunks.append(len([f for f in os.listdir(out / "chunks") if f.endswith(".npz")]))
+    assert n_chunks == sorted(n_chunks) and n_chunks[-1] == N // CHUNK, n_chunks  # progress kept across kills
+    assert any(f.endswith(".tmp") for f in os.listdir(out))  # the killed results write left its temporary
+    assert cli.main(args) == 0
+    _assert_same_npz(out / "results.npz", tmp / "ref" / "results.npz", rtol=0, atol=0)
+    leftovers = [f for d in (out, out / "chunks") for f in os.listdir(d) if f.endswith(".tmp")]
+    assert leftovers == []
+
+
 def test_cli_two_controllers(ref, tmp, capsys):
     out = tmp / "cli"
     rc = cli.main(["montecarlo", "--config", str(tmp / "mc.toml"), "--controller", "afxntsm,ctc",
@@ -388,7 +420,7 @@ def test_cli_three_links(tmp, capsys):
     assert rc == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["links"] == 3 and summary["n_ok"] == 4
-    assert json.loads((out / "manifest.json").read_text())["links"] == 3
+    assert json.loads((out / "manifest.json").read_text())["identity"]["links"] == 3
     with np.load(out / "results.npz") as z:
         for k in ("input.q0", "input.dq0", "input.mass_ratio", "input.disturbance", "afxntsm.rms",
                   "afxntsm.max_abs_u", "afxntsm.post_fault_peak"):

@@ -136,7 +136,7 @@ def test_settling_cli_rejects_bad_input(tmp_path):
     for argv, word in ((["--fault-times", "none,x"], "--fault-times"),
                        (["--dt-bands", "1:1e-3"], "dt_bands"),
                        (["--dt-bands", "10"], "--dt-bands"),
-                       (["--per-decade", "0"], "per_decade"),
+                       (["--per-decade", "0"], "--per-decade"),
                        (["--set", "gamma20=0.5"], "gamma20")):
         rc, out, err = _cli(["settling", "--out", str(tmp_path), *argv])
         assert rc == 2 and out == "" and word in err and len(err.strip().splitlines()) == 1, (argv, err)

@@ -164,19 +164,26 @@ def _env(tmp_path):
     return env
 
 
-def test_cli_tune_sigkill_then_resume_equals_uninterrupted(tmp_path):
-    env = _env(tmp_path)
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    """The uninterrupted CLI run: (its JSON output, its folder, the environment with the compile cache)."""
+    tmp = tmp_path_factory.mktemp("tune")
+    env = _env(tmp)
     # held-out at the training setting and size: its objective reuses the compiled training one
-    full = subprocess.run(AFXNTSM + TINY + ["--out", str(tmp_path / "full"), "--heldout-batch", "2",
+    full = subprocess.run(AFXNTSM + TINY + ["--out", str(tmp / "full"), "--heldout-batch", "2",
                                             "--heldout-t-final", "1.0", "--heldout-dt", "5e-3"],
                           capture_output=True, text=True, env=env, timeout=300)
     assert full.returncode == 0, full.stderr[-2000:]
-    ref = json.loads(full.stdout)
+    return json.loads(full.stdout), tmp / "full", env
+
+
+def test_cli_tune_sigkill_then_resume_equals_uninterrupted(full_run, tmp_path):
+    ref, full_dir, env = full_run
     assert set(ref) >= {"initial_gains", "tuned_gains", "train_loss", "heldout", "n_simulations"}
     assert set(ref["heldout"]) == {"initial", "tuned", "derivative_free"}
     assert set(ref["heldout"]["tuned"]) >= {"rms_mean", "energy_mean"}
     assert ref["n_simulations"] == 60 * 2 and ref["derivative_free"]["n_simulations"] <= 60 * 2
-    history = json.load(open(tmp_path / "full" / "history.json"))
+    history = json.load(open(full_dir / "history.json"))
     assert len(history) == 60
     for row in history:  # every iterate admissible
         assert row["theta1"] > 0 and row["gamma2"] > 0 and row["lambda3"] > 0
@@ -192,8 +199,8 @@ def test_cli_tune_sigkill_then_resume_equals_uninterrupted(tmp_path):
         time.sleep(0.002)
     proc.send_signal(signal.SIGKILL)
     assert proc.wait(30) == -signal.SIGKILL
-    with np.load(ckpt) as z:
-        done = len(json.loads(str(z["meta"]))["history"])
+    done = len(tuning.read_checkpoint(ckpt, tuning.TuneConfig(
+        steps=60, batch=2, pool=4, train_t1=1.0, train_dt=5e-3, checkpoint_every=3))[1])
     assert 0 < done < 60  # killed mid-run
 
     resumed = subprocess.run(args + ["--resume"], capture_output=True, text=True, env=env, timeout=300)
@@ -202,6 +209,33 @@ def test_cli_tune_sigkill_then_resume_equals_uninterrupted(tmp_path):
     for k, v in ref["tuned_gains"].items():
         assert_allclose(got[k], v, rtol=1e-12, atol=1e-12, err_msg=k)
     assert len(json.load(open(out / "history.json"))) == 60
+
+
+#: Kill points (K-th write of the checkpoint, phase), drawn once from a seeded RNG: 5 runs, each
+#: resuming the last (a run writes 20 checkpoints: every 3 of 60 steps).
+_RNG = np.random.default_rng(15)
+KILL_POINTS = list(zip(_RNG.choice(np.arange(1, 5), 5).tolist(), ("during", "before", "after", "during", "during")))
+
+
+def test_cli_tune_sigkill_at_five_points_resumes_bitwise(full_run, tmp_path):
+    """SIGKILL at each of `KILL_POINTS` (tests/_crash.py), then a run to the end: bitwise the gains of
+    the uninterrupted run, and no temporary file left."""
+    ref, _, env = full_run
+    out = tmp_path / "killed5"
+    args = TINY + ["--out", str(out), "--no-eval"]
+    crash = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_crash.py")
+    steps = []
+    for k, phase in KILL_POINTS:
+        p = subprocess.run([sys.executable, crash, r"^checkpoint\.npz$", str(k), phase, "tune", *args,
+                            *(["--resume"] if steps else [])], capture_output=True, text=True, env=env, timeout=300)
+        assert p.returncode == -signal.SIGKILL, p.stderr[-2000:]
+        steps.append(len(json.load(open(out / "history.json"))) if (out / "history.json").exists() else 0)
+    assert steps == sorted(steps) and 0 < steps[-1] < 60, steps
+    resumed = subprocess.run(AFXNTSM + args + ["--resume"], capture_output=True, text=True, env=env, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    got = json.loads(resumed.stdout)["tuned_gains"]
+    assert got == ref["tuned_gains"]  # bitwise: the JSON floats round-trip exactly
+    assert [f for f in os.listdir(out) if f.endswith(".tmp")] == []
 
 
 def test_cli_tune_rejects_existing_checkpoint_and_bad_values(tmp_path):

@@ -11,7 +11,10 @@
 
 from ._baseline import BaselineResult, nelder_mead
 from ._bijections import DEFAULT_TUNED, RANGES, TUNED, AboveOne, GainSpace, Positive, UnitInterval
-from ._loop import CHECKPOINT, Setup, TuneConfig, load_checkpoint, save_checkpoint, train, tune
+from ._loop import (
+    CHECKPOINT, Setup, TuneConfig, checkpoint_to_resume, load_checkpoint, read_checkpoint, save_checkpoint, train,
+    tune,
+)
 from ._objective import (
     TERMS, Objective, Scenarios, Weights, calibrate, make_objective, make_scenarios, member_metrics, with_gains,
 )

@@ -27,6 +27,7 @@ import csv
 import dataclasses
 import io
 import json
+import math
 import os
 import sys
 import time
@@ -37,7 +38,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import afxntsm_jax as afx
-from afxntsm_jax._io import atomic_write
+from afxntsm_jax.plotting import pyplot, save_figure
+from afxntsm_jax._io import CorruptFileError, claim_folder, load_arrays, save_arrays, write_text
 
 from ._baseline import nelder_mead
 from ._bijections import DEFAULT_TUNED, TUNED, GainSpace
@@ -45,6 +47,8 @@ from ._objective import Scenarios, Weights, calibrate, make_objective, make_scen
 from ._tuner import Tuner, default_optimizer
 
 CHECKPOINT = "checkpoint.npz"
+#: Files a run writes in its output folder.
+OUTPUT_FILES = (CHECKPOINT, "history.json", "history.csv", "loss.png", "gains.png", "result.json")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,15 +91,31 @@ class TuneConfig:
                              f"choose from {', '.join(TUNED[self.controller])}")
         if not (isinstance(self.links, int) and self.links >= 2):
             raise ValueError(f"--links must be an integer >= 2, got {self.links!r}")
-        for name in ("steps", "batch", "checkpoint_every", "heldout_batch"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("steps", "batch", "checkpoint_every", "heldout_batch", "seed"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < (0 if name == "seed" else 1):
+                raise ValueError(f"{name} must be an integer >= {0 if name == 'seed' else 1}, got {v!r}")
+        if self.pool is not None and not (isinstance(self.pool, int) and self.pool >= self.batch):
+            raise ValueError(f"pool must be an integer >= batch = {self.batch}, got {self.pool!r}")
+        positive = ("learning_rate", "train_t1", "train_dt", "heldout_t1", "heldout_dt", "outlier_factor",
+                    "divergence_bound", "max_grad_norm")
+        nonnegative = ("phi0", "phi1", "q0_spread", "dq0_spread", "grad_floor", "t_f_min", "t_f_max")
+        for name in positive + nonnegative:
+            v = getattr(self, name)
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            if not ok or (v <= 0 if name in positive else v < 0):
+                raise ValueError(f"{name} must be a finite number {'> 0' if name in positive else '>= 0'}, got {v!r}")
+        for name, v in self.weights._asdict().items():
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            if not ok or (v <= 0 if name.endswith("budget") else v < 0):
+                raise ValueError(f"weights.{name} must be a finite number {'> 0' if name.endswith('budget') else '>= 0'}, "
+                                 f"got {v!r}")
         if not 0 <= self.lr_final_fraction <= 1:
             raise ValueError(f"lr_final_fraction must be in [0, 1], got {self.lr_final_fraction}")
-        if self.pool is not None and self.pool < self.batch:
-            raise ValueError(f"pool must be >= batch = {self.batch}, got {self.pool}")
-        if not 0 <= self.t_f_min <= self.t_f_max:
-            raise ValueError(f"need 0 <= t_f_min <= t_f_max, got {self.t_f_min}, {self.t_f_max}")
+        if not self.t_f_min <= self.t_f_max:
+            raise ValueError(f"need t_f_min <= t_f_max, got {self.t_f_min}, {self.t_f_max}")
+        afx.SimOptions(t1=self.train_t1, dt=self.train_dt)  # whole numbers of steps, named
+        afx.SimOptions(t1=self.heldout_t1, dt=self.heldout_dt)
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
@@ -163,40 +183,54 @@ def _metrics(objective, params, batch):
 
 
 def save_checkpoint(out_dir, cfg, params, state, history):
-    leaves = jax.tree_util.tree_leaves(state)
+    """Writes x_k, the optax state (its leaves in tree order), the history and the configuration."""
     arrays = {f"x_{k}": np.asarray(v) for k, v in params.items()}
-    arrays.update({f"state_{i}": np.asarray(v) for i, v in enumerate(leaves)})
-    meta = json.dumps(dict(config=cfg.to_json(), history=history))
+    arrays.update({f"state_{i}": np.asarray(v) for i, v in enumerate(jax.tree_util.tree_leaves(state))})
+    save_arrays(os.path.join(out_dir, CHECKPOINT), arrays, dict(config=cfg.to_json(), history=history))
 
-    def write(f):
-        np.savez(f, meta=np.asarray(meta), **arrays)
 
-    atomic_write(os.path.join(out_dir, CHECKPOINT), write)
+def read_checkpoint(path, cfg: TuneConfig) -> tuple[dict, list]:
+    """(arrays, history) of a checkpoint of the run ``cfg``; ValueError naming the file (and the
+    differing settings) if it is corrupt, of another run, or holds non-finite values."""
+    arrays, meta = load_arrays(path)
+    if not (isinstance(meta.get("config"), dict) and isinstance(meta.get("history"), list)):
+        raise CorruptFileError(path, "not a tuning checkpoint (no config and history in its header)")
+    config, want = meta["config"], json.loads(json.dumps(cfg.to_json()))
+    diff = sorted(k for k in set(config) | set(want) if config.get(k) != want.get(k))
+    if diff:
+        shown = "; ".join(f"{k} = {config.get(k)!r} there, {want.get(k)!r} now" for k in diff)
+        raise ValueError(f"{path} was written by another tuning run ({shown}); resume with the same settings "
+                         f"or use another --out")
+    for name, x in arrays.items():
+        if not np.all(np.isfinite(x)):
+            raise CorruptFileError(path, f"holds non-finite values ({name}); it cannot be resumed")
+    return arrays, meta["history"]
 
 
 def load_checkpoint(path, setup: Setup):
-    """(params, state, history) from a checkpoint; ValueError if its configuration differs."""
-    with np.load(path) as z:
-        meta = json.loads(str(z["meta"]))
-        if TuneConfig.from_json(meta["config"]) != setup.cfg:
-            raise ValueError(f"{path} was written with another configuration: {meta['config']}")
-        params = {k: jnp.asarray(z[f"x_{k}"]) for k in setup.space.names}
-        template = setup.tuner.init(setup.x0)
-        treedef = jax.tree_util.tree_structure(template)
-        n = treedef.num_leaves
-        state = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(z[f"state_{i}"]) for i in range(n)])
-    return params, state, meta["history"]
+    """(params, state, history) from a checkpoint of this configuration (see `read_checkpoint`)."""
+    arrays, history = read_checkpoint(path, setup.cfg)
+    treedef = jax.tree_util.tree_structure(setup.tuner.init(setup.x0))
+    try:
+        params = {k: jnp.asarray(arrays[f"x_{k}"]) for k in setup.space.names}
+        state = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(arrays[f"state_{i}"])
+                                                       for i in range(treedef.num_leaves)])
+    except KeyError as err:
+        raise CorruptFileError(path, f"not a checkpoint of this tuner (no array {err})") from None
+    if not 0 <= int(state.step) <= setup.cfg.steps or len(history) != int(state.step):
+        raise CorruptFileError(path, f"step {int(state.step)} with {len(history)} history rows")
+    return params, state, history
 
 
 def write_history(out_dir, history):
-    atomic_write(os.path.join(out_dir, "history.json"), lambda f: f.write(json.dumps(history, indent=1).encode()))
+    write_text(os.path.join(out_dir, "history.json"), json.dumps(history, indent=1))
     if not history:
         return
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(history[0]))
     w.writeheader()
     w.writerows(history)
-    atomic_write(os.path.join(out_dir, "history.csv"), lambda f: f.write(buf.getvalue().encode()))
+    write_text(os.path.join(out_dir, "history.csv"), buf.getvalue())
 
 
 def _row(k, params, metrics, space):
@@ -209,15 +243,28 @@ def _row(k, params, metrics, space):
     return row
 
 
-def train(setup: Setup, out_dir, *, resume=False, progress=True):
-    """Runs (or resumes) the gradient tuner; returns (x_K, history)."""
+def checkpoint_to_resume(out_dir, *, resume=False, force=False):
+    """The checkpoint a run in ``out_dir`` starts from (None: step 0). An existing checkpoint needs
+    ``resume`` (or ``force``, which starts over); ``resume`` without one says so on stderr."""
+    ckpt = os.path.join(out_dir, CHECKPOINT)
+    exists = os.path.lexists(ckpt)
+    if exists and not resume:
+        if force:
+            return None
+        raise FileExistsError(f"{ckpt} exists: pass --resume to continue it, --force to start over, "
+                              f"or choose another --out")
+    if resume and not exists:
+        print(f"tune: --resume: no {CHECKPOINT} in {out_dir}; starting at step 0", file=sys.stderr)
+    return ckpt if exists else None
+
+
+def train(setup: Setup, out_dir, *, checkpoint=None, progress=True):
+    """Runs the gradient tuner from step 0 or from ``checkpoint`` (see `checkpoint_to_resume`),
+    checkpointing into ``out_dir``; returns (x_K, history)."""
     cfg = setup.cfg
     os.makedirs(out_dir, exist_ok=True)
-    ckpt = os.path.join(out_dir, CHECKPOINT)
-    if os.path.exists(ckpt) and not resume:
-        raise FileExistsError(f"{ckpt} exists: pass --resume, or choose another --out")
-    if resume and os.path.exists(ckpt):
-        params, state, history = load_checkpoint(ckpt, setup)
+    if checkpoint is not None:
+        params, state, history = load_checkpoint(checkpoint, setup)
     else:
         params, state, history = setup.x0, setup.tuner.init(setup.x0), []
     start = int(state.step)
@@ -263,21 +310,13 @@ def derivative_free(setup: Setup, budget_trajectories: int):
     return to_params(res.x), res
 
 
-def _mpl():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
 
 def plot_loss(history, path, *, batch, df_history=None, final_exact=None):
     """J against simulated trajectories: the gradient tuner (J with φ_k) and Nelder–Mead (best so far, φ = 0).
 
     The J axis spans the bulk of the values; rare spikes above it (a step into a chattering
     region, undone by the next) are clipped, and their count is in the legend."""
-    plt = _mpl()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.2))
     steps = np.array([r["step"] for r in history])
     loss = np.array([r["loss"] for r in history])
@@ -300,13 +339,12 @@ def plot_loss(history, path, *, batch, df_history=None, final_exact=None):
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 def plot_gains(history, final_gains, initial_gains, path):
     """Every tuned gain divided by its starting value, against step (log scale)."""
-    plt = _mpl()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.2))
     steps = [r["step"] for r in history] + [len(history)]
     for k in final_gains:
@@ -319,18 +357,21 @@ def plot_gains(history, final_gains, initial_gains, path):
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5))
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
-def tune(cfg: TuneConfig, out_dir, *, resume=False, progress=True, evaluate=True) -> dict:
-    """Trains, then (``evaluate``) runs the baseline and the held-out evaluation; writes plots and result.json."""
+def tune(cfg: TuneConfig, out_dir, *, resume=False, progress=True, evaluate=True, force=False) -> dict:
+    """Trains, then (``evaluate``) runs the baseline and the held-out evaluation; writes plots and result.json.
+
+    ``out_dir`` is claimed for this configuration before any work (`claim_folder`: a folder of
+    another command or run is refused unless ``force``)."""
     t_start = time.time()
-    ckpt = os.path.join(out_dir, CHECKPOINT)
-    if os.path.exists(ckpt) and not resume:
-        raise FileExistsError(f"{ckpt} exists: pass --resume, or choose another --out")
+    claim_folder(out_dir, "tune", cfg.to_json(), force=force, files=OUTPUT_FILES)
+    checkpoint = checkpoint_to_resume(out_dir, resume=resume, force=force)
+    if checkpoint is not None:
+        read_checkpoint(checkpoint, cfg)  # a corrupt or foreign checkpoint fails before the set-up compiles
     setup = Setup(cfg)
-    x, history = train(setup, out_dir, resume=resume, progress=progress)
+    x, history = train(setup, out_dir, checkpoint=checkpoint, progress=progress)
     n_sim = cfg.steps * cfg.batch
     gains = lambda p: {k: float(v) for k, v in setup.space.to_gains(p).items()}  # noqa: E731
     result = dict(
@@ -360,6 +401,5 @@ def tune(cfg: TuneConfig, out_dir, *, resume=False, progress=True, evaluate=True
     plot_gains(history, result["tuned_gains"], setup.initial_gains, os.path.join(out_dir, "gains.png"))
     result["config"] = cfg.to_json()
     result["wall_time_s"] = time.time() - t_start
-    atomic_write(os.path.join(out_dir, "result.json"),
-                  lambda f: f.write(json.dumps(result, indent=2, allow_nan=True).encode()))
+    write_text(os.path.join(out_dir, "result.json"), json.dumps(result, indent=2, allow_nan=True))
     return result

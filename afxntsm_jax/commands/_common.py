@@ -1,5 +1,6 @@
 """Shared CLI plumbing: --set parsing, scenario options, JSON output."""
 
+import argparse
 import json
 import math
 import sys
@@ -7,40 +8,87 @@ import sys
 import jax.numpy as jnp
 import numpy as np
 
+from afxntsm_jax._io import to_jsonable
+
+
+def _number(text, kind):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+    if (kind == "positive" and v <= 0) or (kind == "nonnegative" and v < 0):
+        raise argparse.ArgumentTypeError(f"must be {'> 0' if kind == 'positive' else '>= 0'}, got {text!r}")
+    return v
+
+
+def _integer(text, low):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < low:
+        raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {text!r}")
+    return v
+
+
+#: argparse types: every numeric flag is checked where it is read, and argparse names the flag.
+def finite(text):
+    return _number(text, "finite")
+
+
+def positive(text):
+    return _number(text, "positive")
+
+
+def nonnegative(text):
+    return _number(text, "nonnegative")
+
+
+def count(text):
+    """An integer >= 1."""
+    return _integer(text, 1)
+
+
+def natural(text):
+    """An integer >= 0."""
+    return _integer(text, 0)
+
 
 def add_set_option(p):
     p.add_argument(
-        "--set", dest="gains", metavar="NAME=VALUE", action="append", default=[],
-        help="override a gain (theta1 theta2 eta1 eta2 gamma1 gamma2 gamma10 gamma20 "
-        "lambda1 lambda2 lambda3 Xi1 Xi2 Xi3, k1 beta alpha k_s for afontsm); repeatable",
+        "--set", dest="gains", metavar="NAME=VALUE", nargs="+", action="extend", default=[],
+        help="override gains (theta1 theta2 eta1 eta2 gamma1 gamma2 gamma10 gamma20 "
+        "lambda1 lambda2 lambda3 Xi1 Xi2 Xi3, k1 beta alpha k_s for afontsm): --set a=1 b=2, or repeated",
     )
 
 
+def add_out_option(p, *, required=True, what="output folder"):
+    p.add_argument("--out", required=required, metavar="DIR",
+                   help=f"{what}; it must be new, empty or hold this same run (see --force)")
+    p.add_argument("--force", action="store_true",
+                   help="take over an output folder that holds another command's or another run's outputs")
+
+
 def parse_sets(items) -> dict:
-    """['theta1=6', ...] → {'theta1': 6.0}; a malformed item raises ValueError naming it."""
+    """['theta1=6', ...] → {'theta1': 6.0}; a malformed, non-finite or repeated item raises ValueError naming it."""
     out = {}
     for item in items:
         name, sep, value = item.partition("=")
+        name = name.strip()
         if not sep or not name:
             raise ValueError(f"--set expects NAME=VALUE, got {item!r}")
         try:
-            out[name.strip()] = float(value)
+            v = float(value)
         except ValueError:
             raise ValueError(f"--set {name}: value {value!r} is not a number") from None
+        if not math.isfinite(v):
+            raise ValueError(f"--set {name}: value must be finite, got {value!r}")
+        if name in out and out[name] != v:
+            raise ValueError(f"--set {name} given twice ({out[name]:g} and {v:g})")
+        out[name] = v
     return out
-
-
-def to_jsonable(x):
-    """NumPy/JAX arrays and scalars → lists/floats; NaN and ±inf → null."""
-    if isinstance(x, dict):
-        return {k: to_jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [to_jsonable(v) for v in x]
-    if hasattr(x, "tolist") and not isinstance(x, (str, bytes)):
-        return to_jsonable(np.asarray(x).tolist())
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
 
 
 def print_json(obj):

@@ -2,7 +2,7 @@
 
 import afxntsm_jax as afx
 
-from ._common import add_set_option, parse_sets, print_json
+from ._common import add_set_option, nonnegative, parse_sets, print_json
 
 _CONTROLLERS = ("fxntsm", "afxntsm")
 _DEFAULT_RATIOS = (0.0, 0.5, 0.9, 0.99)
@@ -16,7 +16,7 @@ def add_parser(sub):
         "least upper bounds T1_tight, T2_tight of the sliding and reaching phases (SPEC §6).",
     )
     p.add_argument("--controller", choices=_CONTROLLERS, default="fxntsm", help="controller (default fxntsm)")
-    p.add_argument("--ratio", dest="ratios", metavar="PHI/V_A", type=float, action="append",
+    p.add_argument("--ratio", dest="ratios", metavar="PHI/V_A", type=nonnegative, action="append",
                    help="value of Phi/V_a in [0, 1) at which to report T20 (eq. 43); repeatable "
                    f"(default {', '.join(map(str, _DEFAULT_RATIOS))})")
     add_set_option(p)

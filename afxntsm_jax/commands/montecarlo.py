@@ -1,16 +1,50 @@
 """`afxntsm montecarlo`: a resumable Monte Carlo robustness study over sampled scenarios (docs/montecarlo.md)."""
 
+import math
 import sys
 
 import jax.numpy as jnp
 
 import afxntsm_jax as afx
 
-from ._common import add_set_option, parse_sets, print_json
+from afxntsm_jax._io import check_output_path
+
+from ._common import add_out_option, add_set_option, count, natural, parse_sets, positive, print_json
 
 #: [run] keys of a config file (CLI flags override them) and their defaults.
 RUN_KEYS = dict(n=None, seed=0, controller="afxntsm", links=2, t_final=10.0, dt=1e-3, epsilon=1e-3,
                 chunk_size=1024, dtype="float64", gains={})
+_INTEGERS = dict(n=1, seed=0, links=2, chunk_size=1)  # name: least value
+_POSITIVE = ("t_final", "dt", "epsilon")
+
+
+def _number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def check_run_table(run: dict, where: str):
+    """Type and range of every [run] key (the CLI flags are checked by argparse), naming key and value."""
+    unknown = sorted(set(run) - set(RUN_KEYS))
+    if unknown:
+        raise ValueError(f"{where}: unknown [run] key(s) {', '.join(unknown)}; known: {', '.join(RUN_KEYS)}")
+    bad = lambda key, what: ValueError(f"{where}: [run] {key} must be {what}, got {run[key]!r}")  # noqa: E731
+    for key, low in _INTEGERS.items():
+        if key in run and not (isinstance(run[key], int) and not isinstance(run[key], bool) and run[key] >= low):
+            raise bad(key, f"an integer >= {low}")
+    for key in _POSITIVE:
+        if key in run and not (_number(run[key]) and math.isfinite(run[key]) and run[key] > 0):
+            raise bad(key, "a finite number > 0")
+    c = run.get("controller", "afxntsm")
+    if not (isinstance(c, str) or (isinstance(c, list) and c and all(isinstance(x, str) for x in c))):
+        raise bad("controller", "a name, a comma-separated string or a list of names")
+    if "dtype" in run and run["dtype"] not in ("float64", "float32"):
+        raise bad("dtype", '"float64" or "float32"')
+    gains = run.get("gains", {})
+    if not isinstance(gains, dict):
+        raise bad("gains", "a table of NAME = number")
+    for k, v in gains.items():
+        if not (_number(v) and math.isfinite(v)):
+            raise ValueError(f"{where}: [run.gains] {k} must be a finite number, got {v!r}")
 
 
 def add_parser(sub):
@@ -19,23 +53,23 @@ def add_parser(sub):
         description="Simulate N sampled scenarios (initial state, fault, masses, disturbance) for one or "
         "more controllers, in resumable chunks sharded over all local devices; see docs/montecarlo.md.",
     )
-    p.add_argument("--n", type=int, help="number of scenarios (or [run] n in the config)")
-    p.add_argument("--seed", type=int, help="PRNG seed of the scenarios (default 0)")
+    p.add_argument("--n", type=count, help="number of scenarios (or [run] n in the config)")
+    p.add_argument("--seed", type=natural, help="PRNG seed of the scenarios (default 0)")
     p.add_argument("--config", metavar="FILE.toml", help="[scenario.NAME] distributions and [run] options")
     p.add_argument("--sample", metavar="NAME=SPEC", action="append", default=[],
                    help="set one scenario distribution, SPEC a TOML value: 2.0, [1, 1.5] or "
                    "'{dist = \"uniform\", low = 1, high = 3}'; repeatable, overrides --config")
     p.add_argument("--controller", metavar="C[,C2,...]",
                    help="comma-separated controllers, same scenarios for each: " + ", ".join(afx.CONTROLLERS))
-    p.add_argument("--links", type=int, metavar="N",
+    p.add_argument("--links", type=count, metavar="N",
                    help="number of links N >= 2 (default 2, or [run] links: the paper's closed-form arm; N > 2: "
                    "the default N-link arm of afxntsm_jax._nlink_presets)")
-    p.add_argument("--out", metavar="DIR", help="output directory (chunks/, results.npz, summary.json, "
-                   "cdf.png, hist.png); an interrupted run given the same DIR resumes")
-    p.add_argument("--t-final", type=float, help="horizon T, s (default 10)")
-    p.add_argument("--dt", type=float, help="RK4 step, s (default 1e-3)")
-    p.add_argument("--epsilon", type=float, help="settling band on max |e_i|, rad (default 1e-3)")
-    p.add_argument("--chunk-size", type=int, help="scenarios per chunk: memory bound and resume unit (default 1024)")
+    add_out_option(p, required=False, what="output folder (chunks/, results.npz, summary.json, cdf.png, hist.png); "
+                   "an interrupted run given the same DIR resumes")
+    p.add_argument("--t-final", type=positive, help="horizon T, s (default 10)")
+    p.add_argument("--dt", type=positive, help="RK4 step, s (default 1e-3)")
+    p.add_argument("--epsilon", type=positive, help="settling band on max |e_i|, rad (default 1e-3)")
+    p.add_argument("--chunk-size", type=count, help="scenarios per chunk: memory bound and resume unit (default 1024)")
     p.add_argument("--dtype", choices=("float64", "float32"), help="floating point type (default float64)")
     add_set_option(p)
     p.add_argument("--no-figures", action="store_true", help="do not draw cdf.png and hist.png")
@@ -44,8 +78,8 @@ def add_parser(sub):
     g.add_argument("--distributed", action="store_true",
                    help="call jax.distributed.initialize() with cluster auto-detection (SLURM, Open MPI, ...)")
     g.add_argument("--coordinator", metavar="HOST:PORT", help="coordinator address of process 0")
-    g.add_argument("--num-processes", type=int, help="number of processes")
-    g.add_argument("--process-id", type=int, help="index of this process, 0-based")
+    g.add_argument("--num-processes", type=count, help="number of processes")
+    g.add_argument("--process-id", type=natural, help="index of this process, 0-based")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(run=run)
 
@@ -56,11 +90,10 @@ def resolve(args):
 
     if args.links is not None and args.links < 2:
         raise ValueError(f"--links must be >= 2, got {args.links}")
-    config, run_opts = (load_config(args.config, args.links) if args.config
+    if args.out is not None:
+        check_output_path(args.out)
+    config, run_opts = (load_config(args.config, args.links, check_run=check_run_table) if args.config
                         else (ScenarioConfig.from_dict(n_joints=args.links or 2), {}))
-    unknown = sorted(set(run_opts) - set(RUN_KEYS))
-    if unknown:
-        raise ValueError(f"{args.config}: unknown [run] key(s) {', '.join(unknown)}; known: {', '.join(RUN_KEYS)}")
     opts = {**RUN_KEYS, **run_opts}
     for key in ("n", "seed", "controller", "links", "t_final", "dt", "epsilon", "chunk_size", "dtype"):
         if getattr(args, key) is not None:
@@ -74,11 +107,6 @@ def resolve(args):
         if c not in afx.CONTROLLERS:
             raise ValueError(f"unknown controller {c!r}; choose from {', '.join(afx.CONTROLLERS)}")
     opts["controller"] = names
-    if opts["dtype"] not in ("float64", "float32"):
-        raise ValueError(f"dtype must be float64 or float32, got {opts['dtype']!r}")
-    for key in ("n", "seed", "chunk_size"):
-        if not isinstance(opts[key], int) or isinstance(opts[key], bool):
-            raise ValueError(f"{key} must be an integer, got {opts[key]!r}")
     if args.sample:
         config = config.replace(**dict(parse_sample_flag(s) for s in args.sample))
     return config, opts
@@ -111,7 +139,7 @@ def run(args):
     result = run_montecarlo(
         config, o["n"], o["seed"], names, opts, out=args.out, chunk_size=o["chunk_size"],
         gains_override=o["gains"], dtype=jnp.float32 if o["dtype"] == "float32" else None,
-        progress=not args.no_progress,
+        progress=not args.no_progress, force=args.force,
     )
     if result is None:  # a worker process of a multi-process run: process 0 reports
         if args.json:

@@ -1,9 +1,8 @@
 """`afxntsm paper`: reproduce the paper's §6 (Figures 3–17, RMS table, fixed-time bounds)."""
 
-import os
 import sys
 
-from ._common import print_json
+from ._common import add_out_option, print_json
 
 
 def add_parser(sub):
@@ -11,18 +10,16 @@ def add_parser(sub):
         "paper", help="reproduce the paper's Case 1 and Case 2 (figures 3-17, RMS table)",
         description="Run Case 1 (FxNTSM) and Case 2 (AFxNTSM vs AFONTSM, fault F = (0, 0.7 u2) "
         "from 2 s) and write fig03.png ... fig17.png, rms_table.md and summary.json.")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
+    add_out_option(p)
     p.add_argument("--no-figures", action="store_true", help="only the table and summary.json")
     p.add_argument("--json", action="store_true", help="print summary.json on stdout")
     p.set_defaults(run=run)
 
 
 def run(args):
-    if os.path.exists(args.out) and not os.path.isdir(args.out):
-        raise ValueError(f"--out {args.out!r} exists and is not a folder")
     from experiments import paper
 
-    summary = paper.run(args.out, figures=not args.no_figures)
+    summary = paper.run(args.out, figures=not args.no_figures, force=args.force)
     table = paper.rms_table(summary)
     if args.json:
         print(table, file=sys.stderr)

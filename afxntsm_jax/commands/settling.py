@@ -8,7 +8,7 @@ assumption1_margin.png.
 import math
 import sys
 
-from ._common import add_set_option, parse_sets, print_json
+from ._common import add_out_option, add_set_option, count, finite, parse_sets, positive, print_json
 
 
 def _floats(name, text):
@@ -20,6 +20,8 @@ def _floats(name, text):
             out.append(math.inf if item in ("none", "inf") else float(item))
         except ValueError:
             raise ValueError(f"{name}: {item!r} is not a number") from None
+        if math.isnan(out[-1]) or out[-1] < 0:
+            raise ValueError(f"{name}: {item!r} must be a time >= 0 or 'none'")
     return tuple(out)
 
 
@@ -32,8 +34,8 @@ def _bands(text):
             bands.append((float(upper), float(dt)))
         except ValueError:
             raise ValueError(f"--dt-bands expects MAX_E0:DT items, got {item!r}") from None
-        if not sep or not bands[-1][1] > 0:
-            raise ValueError(f"--dt-bands expects MAX_E0:DT items with DT > 0, got {item!r}")
+        if not sep or not (0 < bands[-1][1] < math.inf and 0 < bands[-1][0] < math.inf):
+            raise ValueError(f"--dt-bands expects MAX_E0:DT items with finite MAX_E0, DT > 0, got {item!r}")
     return tuple(bands)
 
 
@@ -45,23 +47,23 @@ def add_parser(sub):
         "fault times of the Case-2 fault; measures settling/reaching times and the Assumption-1 margin "
         "and compares them with T1, T10 (eqs. 16, 29) and their tight versions.",
     )
-    p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
+    add_out_option(p)
     add_set_option(p)
-    p.add_argument("--e0-min", type=float, default=1e-3, help="smallest |e0|_inf, rad (default 1e-3)")
-    p.add_argument("--e0-max", type=float, default=10.0, help="largest |e0|_inf, rad (default 10)")
-    p.add_argument("--per-decade", type=int, default=3, help="magnitudes per decade (default 3)")
+    p.add_argument("--e0-min", type=positive, default=1e-3, help="smallest |e0|_inf, rad (default 1e-3)")
+    p.add_argument("--e0-max", type=positive, default=10.0, help="largest |e0|_inf, rad (default 10)")
+    p.add_argument("--per-decade", type=count, default=3, help="magnitudes per decade (default 3)")
     p.add_argument("--fault-times", default="none,0,1,2", metavar="T,...",
                    help="fault times t_f in s, 'none' = no fault (default none,0,1,2)")
-    p.add_argument("--fault-gain", type=float, default=0.7, help="actuator gain fault F_j = gain*u_j (default 0.7)")
+    p.add_argument("--fault-gain", type=finite, default=0.7, help="actuator gain fault F_j = gain*u_j (default 0.7)")
     p.add_argument("--fault-joint", type=int, default=2, choices=(1, 2), help="faulty joint (default 2)")
-    p.add_argument("--t-final", type=float, default=5.0, help="horizon T, s (default 5; must exceed T10)")
+    p.add_argument("--t-final", type=positive, default=5.0, help="horizon T, s (default 5; must exceed T10)")
     p.add_argument("--dt-bands", default="1:1e-3,10:1e-4", metavar="MAX_E0:DT,...",
                    help="RK4 step per band of |e0|_inf (default 1:1e-3,10:1e-4: dt = 1e-3 s up to 1 rad, "
                    "1e-4 s above; the reaching time of |e0| >= 3 rad needs 1e-5 to be resolved)")
     p.add_argument("--check-dt", action="store_true", help="rerun at half the step and report the changes")
-    p.add_argument("--epsilon", type=float, default=1e-3, help="settling band on max |e_i|, rad (default 1e-3)")
-    p.add_argument("--epsilon-s", type=float, default=1e-2, help="reaching band on |s| (default 1e-2)")
-    p.add_argument("--chunk-size", type=int, default=512, help="batch members per compiled chunk (default 512)")
+    p.add_argument("--epsilon", type=positive, default=1e-3, help="settling band on max |e_i|, rad (default 1e-3)")
+    p.add_argument("--epsilon-s", type=positive, default=1e-2, help="reaching band on |s| (default 1e-2)")
+    p.add_argument("--chunk-size", type=count, default=512, help="batch members per compiled chunk (default 512)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(run=run)
 
@@ -69,8 +71,6 @@ def add_parser(sub):
 def run(args):
     from experiments.settling import StudyConfig, controllers, run_study
 
-    if args.chunk_size < 1:
-        raise ValueError(f"--chunk-size must be >= 1, got {args.chunk_size}")
     cfg = StudyConfig(
         e0_min=args.e0_min, e0_max=args.e0_max, per_decade=args.per_decade,
         fault_times=_floats("--fault-times", args.fault_times), fault_gain=args.fault_gain,
@@ -81,7 +81,7 @@ def run(args):
     controllers(gains)  # validates the gains before any work
     print(f"settling study: {len(cfg.magnitudes())} magnitudes x {len(cfg.directions)} directions x "
           f"{len(cfg.fault_times)} fault times per controller, horizon {cfg.t1:g} s ...", file=sys.stderr)
-    summary = run_study(args.out, cfg, gains, check_dt=args.check_dt, progress=not args.json)
+    summary = run_study(args.out, cfg, gains, check_dt=args.check_dt, progress=not args.json, force=args.force)
     if summary["T10"] >= cfg.t1:
         print(f"warning: horizon {cfg.t1:g} s does not exceed T10 = {summary['T10']:.3g} s", file=sys.stderr)
     if args.json:

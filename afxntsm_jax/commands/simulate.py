@@ -6,7 +6,10 @@ import jax.numpy as jnp
 
 import afxntsm_jax as afx
 
-from ._common import add_set_option, metrics_dict, parse_sets, print_json, vector
+from afxntsm_jax._io import check_output_file
+from afxntsm_jax.plotting import figure_format
+
+from ._common import add_set_option, count, finite, metrics_dict, parse_sets, positive, print_json, vector
 
 #: Presets (SPEC §7): options given explicitly override them.
 CASES = {
@@ -21,23 +24,23 @@ def add_parser(sub):
                        "planar N-link arm with the Lagrangian M, C, G by autodiff (--links N).")
     p.add_argument("--case", choices=sorted(CASES), default="paper2", help="preset scenario (default paper2)")
     p.add_argument("--controller", help="controller: " + ", ".join(afx.CONTROLLERS))
-    p.add_argument("--links", type=int, default=2, metavar="N",
+    p.add_argument("--links", type=count, default=2, metavar="N",
                    help="number of links N >= 2 (default 2: the paper's closed-form arm; N > 2: the "
                    "default N-link arm of afxntsm_jax._nlink_presets)")
-    p.add_argument("--q0", nargs="+", type=float, metavar="Q", help="initial joint angles, rad (N values)")
-    p.add_argument("--dq0", nargs="+", type=float, metavar="D", help="initial joint rates, rad/s (N values)")
-    p.add_argument("--t-final", type=float, default=10.0, help="horizon T, s (default 10)")
-    p.add_argument("--dt", type=float, default=1e-3, help="RK4 step and output spacing, s (default 1e-3)")
+    p.add_argument("--q0", nargs="+", type=finite, metavar="Q", help="initial joint angles, rad (N values)")
+    p.add_argument("--dq0", nargs="+", type=finite, metavar="D", help="initial joint rates, rad/s (N values)")
+    p.add_argument("--t-final", type=positive, default=10.0, help="horizon T, s (default 10)")
+    p.add_argument("--dt", type=positive, default=1e-3, help="RK4 step and output spacing, s (default 1e-3)")
     p.add_argument("--solver", default="rk4", help="diffrax solver name (default rk4)")
     p.add_argument("--adaptive", action="store_true", help="adaptive step (use with --solver tsit5)")
     p.add_argument("--dtype", choices=("float64", "float32"), default="float64")
-    p.add_argument("--fault-time", type=float, help="fault time t_f, s")
-    p.add_argument("--fault-gain", type=float, help="actuator gain fault: F_j = gain * u_j")
-    p.add_argument("--fault-bias", type=float, default=0.0, help="constant bias torque on the faulty joint, N·m")
+    p.add_argument("--fault-time", type=finite, help="fault time t_f, s")
+    p.add_argument("--fault-gain", type=finite, help="actuator gain fault: F_j = gain * u_j")
+    p.add_argument("--fault-bias", type=finite, default=0.0, help="constant bias torque on the faulty joint, N·m")
     p.add_argument("--fault-zeta", type=float, help="fault development rate ζ, 1/s (absent = abrupt)")
-    p.add_argument("--fault-joint", type=int, help="faulty joint, 1-based")
+    p.add_argument("--fault-joint", type=count, help="faulty joint, 1-based")
     p.add_argument("--no-fault", action="store_true", help="no actuator fault")
-    p.add_argument("--epsilon", type=float, default=1e-3, help="settling band on max |e_i|, rad")
+    p.add_argument("--epsilon", type=positive, default=1e-3, help="settling band on max |e_i|, rad")
     add_set_option(p)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--plot", metavar="FILE.png", help="write a figure of q, e, u and s")
@@ -86,6 +89,9 @@ def build(cfg, gains_override):
 
 
 def run(args):
+    if args.plot is not None:
+        check_output_file(args.plot, "--plot")
+        figure_format(args.plot, "--plot")
     cfg = scenario(args)
     system = build(cfg, parse_sets(args.gains))
     opts = afx.SimOptions(t1=args.t_final, dt=args.dt, solver=args.solver, adaptive=args.adaptive,
@@ -114,6 +120,9 @@ def run(args):
         print(f"wrote {args.plot}", file=sys.stderr)
     if args.json:
         print_json(out)
+    elif sol.status != "ok":
+        print(f"status {sol.status}: the run was stopped (|q| or |dq| above {opts.divergence_bound:g}, or a "
+              f"non-finite state) and has no metrics; try smaller initial errors, gains or step")
     else:
         rms = ", ".join(f"e{i + 1} = {v:.5f} rad" for i, v in enumerate(out["rms"]))
         peak = ", ".join(f"{v:.1f}" for v in out["max_abs_u"])

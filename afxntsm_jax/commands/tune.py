@@ -2,7 +2,7 @@
 
 import sys
 
-from ._common import print_json
+from ._common import add_out_option, count, natural, nonnegative, positive, print_json
 
 
 def add_parser(sub):
@@ -14,44 +14,44 @@ def add_parser(sub):
     from tuning import TuneConfig
 
     d = TuneConfig()  # the defaults, stated once
-    p.add_argument("--steps", type=int, default=d.steps, help=f"optimiser steps (default {d.steps})")
-    p.add_argument("--batch", type=int, default=d.batch, help=f"training scenarios B (default {d.batch})")
-    p.add_argument("--pool", type=int, default=d.pool, metavar="P",
+    p.add_argument("--steps", type=count, default=d.steps, help=f"optimiser steps (default {d.steps})")
+    p.add_argument("--batch", type=count, default=d.batch, help=f"training scenarios B (default {d.batch})")
+    p.add_argument("--pool", type=count, default=d.pool, metavar="P",
                    help="draw a fresh minibatch of B from a pool of P training scenarios at every step "
                    "(default: none, the same B scenarios at every step)")
-    p.add_argument("--seed", type=int, default=d.seed, help=f"PRNG seed of the scenarios (default {d.seed})")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder: checkpoint, history, plots, result")
+    p.add_argument("--seed", type=natural, default=d.seed, help=f"PRNG seed of the scenarios (default {d.seed})")
+    add_out_option(p, what="output folder: checkpoint, history, plots, result")
     p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
     p.add_argument("--controller", choices=("afxntsm", "fxntsm"), default=d.controller)
-    p.add_argument("--links", type=int, default=d.links, metavar="N",
+    p.add_argument("--links", type=count, default=d.links, metavar="N",
                    help="number of links N >= 2 (default 2: the paper's closed-form arm; N > 2: the default "
                    "N-link arm of afxntsm_jax._nlink_presets)")
     p.add_argument("--gains", default="", metavar="NAMES",
                    help="comma-separated gains to tune (default: theta1,theta2,gamma1,gamma2,gamma10,gamma20 and, "
                    "for afxntsm, lambda1..3; eta1, eta2 may be added)")
-    p.add_argument("--lr", type=float, default=d.learning_rate,
+    p.add_argument("--lr", type=positive, default=d.learning_rate,
                    help=f"adam learning rate at step 0, cosine-decayed to {d.lr_final_fraction:g} of it at the last "
                    f"step (default {d.learning_rate:g})")
-    p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every, metavar="K",
+    p.add_argument("--checkpoint-every", type=count, default=d.checkpoint_every, metavar="K",
                    help=f"checkpoint every K steps (default {d.checkpoint_every})")
-    p.add_argument("--train-t-final", type=float, default=d.train_t1,
+    p.add_argument("--train-t-final", type=positive, default=d.train_t1,
                    help=f"training horizon, s (default {d.train_t1:g})")
-    p.add_argument("--train-dt", type=float, default=d.train_dt, help=f"training RK4 step, s (default {d.train_dt:g})")
-    p.add_argument("--heldout-batch", type=int, default=d.heldout_batch,
+    p.add_argument("--train-dt", type=positive, default=d.train_dt, help=f"training RK4 step, s (default {d.train_dt:g})")
+    p.add_argument("--heldout-batch", type=count, default=d.heldout_batch,
                    help=f"held-out scenarios (default {d.heldout_batch})")
-    p.add_argument("--heldout-t-final", type=float, default=d.heldout_t1,
+    p.add_argument("--heldout-t-final", type=positive, default=d.heldout_t1,
                    help=f"held-out horizon, s (default {d.heldout_t1:g})")
-    p.add_argument("--heldout-dt", type=float, default=d.heldout_dt,
+    p.add_argument("--heldout-dt", type=positive, default=d.heldout_dt,
                    help=f"held-out RK4 step, s (default {d.heldout_dt:g})")
-    p.add_argument("--phi0", type=float, default=d.phi0,
+    p.add_argument("--phi0", type=nonnegative, default=d.phi0,
                    help="training: initial boundary layer φ of sign(s) (default 0 with --phi1 0: the exact law)")
-    p.add_argument("--phi1", type=float, default=d.phi1,
+    p.add_argument("--phi1", type=nonnegative, default=d.phi1,
                    help="training: final φ, annealed geometrically (default 0)")
-    p.add_argument("--grad-floor", type=float, default=d.grad_floor, metavar="DELTA",
+    p.add_argument("--grad-floor", type=nonnegative, default=d.grad_floor, metavar="DELTA",
                    help="training: surrogate-gradient floor δ, rad (and rad/s for s): |e_i|, |s_i| <= δ pass no "
                    "derivative through the fractional powers; the simulated law is unchanged "
                    f"(default {d.grad_floor:g}; 0: exact gradient)")
-    p.add_argument("--energy-budget", type=float, default=d.weights.energy_budget, metavar="BETA",
+    p.add_argument("--energy-budget", type=positive, default=d.weights.energy_budget, metavar="BETA",
                    help="training: control-energy budget as a ratio to the starting gains' "
                    f"(default {d.weights.energy_budget:g})")
     p.add_argument("--no-eval", action="store_true", help="train only: no baseline, no held-out evaluation")
@@ -72,7 +72,8 @@ def run(args):
         checkpoint_every=args.checkpoint_every, grad_floor=args.grad_floor,
         weights=TuneConfig().weights._replace(energy_budget=args.energy_budget),
     )
-    res = tune(cfg, args.out, resume=args.resume, progress=not args.quiet, evaluate=not args.no_eval)
+    res = tune(cfg, args.out, resume=args.resume, progress=not args.quiet, evaluate=not args.no_eval,
+               force=args.force)
     out = {k: res[k] for k in ("initial_gains", "tuned_gains", "train_loss", "heldout", "n_simulations")}
     out["derivative_free"] = res["derivative_free"]
     out["out"] = args.out
