@@ -349,6 +349,7 @@ KILL_POINTS = [(r"^afxntsm-\d+\.npz$", int(k), ph) for k, ph in
 KILL_POINTS.append((r"^results\.npz$", 1, "during"))
 
 
+@pytest.mark.slow  # 6 CLI processes (~2 min on 2 cores); run with -m slow
 def test_sigkill_at_five_points_resumes_bitwise(ref, tmp):
     """SIGKILL at each of `KILL_POINTS` (through tests/_crash.py, 5 runs, each resuming the last;
     two kills in the middle of a chunk write, one in the middle of the results), then a run to the end:

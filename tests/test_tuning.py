@@ -217,6 +217,7 @@ _RNG = np.random.default_rng(15)
 KILL_POINTS = list(zip(_RNG.choice(np.arange(1, 5), 5).tolist(), ("during", "before", "after", "during", "during")))
 
 
+@pytest.mark.slow  # 6 CLI processes (~2 min on 2 cores); run with -m slow
 def test_cli_tune_sigkill_at_five_points_resumes_bitwise(full_run, tmp_path):
     """SIGKILL at each of `KILL_POINTS` (tests/_crash.py), then a run to the end: bitwise the gains of
     the uninterrupted run, and no temporary file left."""
