@@ -19,7 +19,8 @@ from ._controllers import (
 )
 from ._faults import ActuatorFault, gain_fault, no_fault
 from ._io import (
-    CorruptFileError, atomic_write, claim_folder, load_arrays, save_arrays, to_jsonable, write_json, write_text,
+    CorruptFileError, atomic_write, claim_folder, differing_keys, load_arrays, save_arrays, to_jsonable, write_json,
+    write_text,
 )
 from ._fractional import FractionalOperator
 from ._metrics import Metrics

@@ -28,6 +28,11 @@ def check(name: str, value, ok, requirement: str, *, allow_inf: bool = False):
         raise ValueError(f"{name} must satisfy {requirement}, got {shown}")
 
 
+def is_finite_number(v) -> bool:
+    """A finite int or float (bools and strings are not numbers), as read from a flag, TOML or JSON."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
+
+
 def positive(name, value):
     check(name, value, lambda v: v > 0, f"{name} > 0")
 

@@ -178,8 +178,7 @@ def claim_folder(out, command: str, identity: dict, *, force: bool = False, file
                     raise ValueError(f"{out} holds the outputs of `afxntsm {old.get('command')}`; use another "
                                      f"--out, or --force to replace them")
             else:
-                diff = sorted(k for k in set(old["identity"]) | set(identity)
-                              if old["identity"].get(k) != _jsonable(identity).get(k))
+                diff = differing_keys(old["identity"], identity)
                 same = not diff
                 if diff and not force:
                     raise ValueError(f"{out} holds another `afxntsm {command}` run (differs in: {', '.join(diff)}); "
@@ -202,15 +201,21 @@ def claim_folder(out, command: str, identity: dict, *, force: bool = False, file
         os.makedirs(p, exist_ok=True)
     for folder in (out, *(os.path.join(out, s) for s in subfolders)):
         remove_stale_temporaries(folder)
-    manifest = dict(command=command, format=FORMAT, run_id=identity_hash(_jsonable(identity)),
-                    identity=_jsonable(identity))
+    identity = _jsonable(identity)
+    manifest = dict(command=command, format=FORMAT, run_id=identity_hash(identity), identity=identity)
     write_text(path, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
     return same
 
 
 def _jsonable(x):
-    """The value as it reads back from JSON (tuples → lists), for comparisons with a manifest."""
+    """The value as it reads back from JSON (tuples → lists), for comparisons with a file's record."""
     return json.loads(json.dumps(x))
+
+
+def differing_keys(recorded: dict, current: dict) -> list:
+    """The sorted top-level keys whose values differ between a dict read back from JSON and ``current``."""
+    current = _jsonable(current)
+    return sorted(k for k in set(recorded) | set(current) if recorded.get(k) != current.get(k))
 
 
 def to_jsonable(x):

@@ -27,7 +27,6 @@ import csv
 import dataclasses
 import io
 import json
-import math
 import os
 import sys
 import time
@@ -38,8 +37,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import afxntsm_jax as afx
+from afxntsm_jax import CorruptFileError, claim_folder, differing_keys, load_arrays, save_arrays, write_text
+from afxntsm_jax._checks import is_finite_number
 from afxntsm_jax.plotting import pyplot, save_figure
-from afxntsm_jax._io import CorruptFileError, claim_folder, load_arrays, save_arrays, write_text
 
 from ._baseline import nelder_mead
 from ._bijections import DEFAULT_TUNED, TUNED, GainSpace
@@ -102,12 +102,10 @@ class TuneConfig:
         nonnegative = ("phi0", "phi1", "q0_spread", "dq0_spread", "grad_floor", "t_f_min", "t_f_max")
         for name in positive + nonnegative:
             v = getattr(self, name)
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-            if not ok or (v <= 0 if name in positive else v < 0):
+            if not is_finite_number(v) or (v <= 0 if name in positive else v < 0):
                 raise ValueError(f"{name} must be a finite number {'> 0' if name in positive else '>= 0'}, got {v!r}")
         for name, v in self.weights._asdict().items():
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-            if not ok or (v <= 0 if name.endswith("budget") else v < 0):
+            if not is_finite_number(v) or (v <= 0 if name.endswith("budget") else v < 0):
                 raise ValueError(f"weights.{name} must be a finite number {'> 0' if name.endswith('budget') else '>= 0'}, "
                                  f"got {v!r}")
         if not 0 <= self.lr_final_fraction <= 1:
@@ -195,8 +193,8 @@ def read_checkpoint(path, cfg: TuneConfig) -> tuple[dict, list]:
     arrays, meta = load_arrays(path)
     if not (isinstance(meta.get("config"), dict) and isinstance(meta.get("history"), list)):
         raise CorruptFileError(path, "not a tuning checkpoint (no config and history in its header)")
-    config, want = meta["config"], json.loads(json.dumps(cfg.to_json()))
-    diff = sorted(k for k in set(config) | set(want) if config.get(k) != want.get(k))
+    config, want = meta["config"], cfg.to_json()
+    diff = differing_keys(config, want)
     if diff:
         shown = "; ".join(f"{k} = {config.get(k)!r} there, {want.get(k)!r} now" for k in diff)
         raise ValueError(f"{path} was written by another tuning run ({shown}); resume with the same settings "

@@ -1,12 +1,12 @@
 """`afxntsm montecarlo`: a resumable Monte Carlo robustness study over sampled scenarios (docs/montecarlo.md)."""
 
-import math
 import sys
 
 import jax.numpy as jnp
 
 import afxntsm_jax as afx
 
+from afxntsm_jax._checks import is_finite_number
 from afxntsm_jax._io import check_output_path
 
 from ._common import add_out_option, add_set_option, count, natural, parse_sets, positive, print_json
@@ -16,10 +16,6 @@ RUN_KEYS = dict(n=None, seed=0, controller="afxntsm", links=2, t_final=10.0, dt=
                 chunk_size=1024, dtype="float64", gains={})
 _INTEGERS = dict(n=1, seed=0, links=2, chunk_size=1)  # name: least value
 _POSITIVE = ("t_final", "dt", "epsilon")
-
-
-def _number(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
 def check_run_table(run: dict, where: str):
@@ -32,7 +28,7 @@ def check_run_table(run: dict, where: str):
         if key in run and not (isinstance(run[key], int) and not isinstance(run[key], bool) and run[key] >= low):
             raise bad(key, f"an integer >= {low}")
     for key in _POSITIVE:
-        if key in run and not (_number(run[key]) and math.isfinite(run[key]) and run[key] > 0):
+        if key in run and not (is_finite_number(run[key]) and run[key] > 0):
             raise bad(key, "a finite number > 0")
     c = run.get("controller", "afxntsm")
     if not (isinstance(c, str) or (isinstance(c, list) and c and all(isinstance(x, str) for x in c))):
@@ -43,7 +39,7 @@ def check_run_table(run: dict, where: str):
     if not isinstance(gains, dict):
         raise bad("gains", "a table of NAME = number")
     for k, v in gains.items():
-        if not (_number(v) and math.isfinite(v)):
+        if not is_finite_number(v):
             raise ValueError(f"{where}: [run.gains] {k} must be a finite number, got {v!r}")
 
 
