@@ -6,6 +6,7 @@ float64 is not switched on by importing this package: enable it with
 """
 
 from . import _numerics as numerics
+from ._actuation import Actuation, actuation, check_sampling
 from ._afontsm import AFONTSM, AFONTSMState
 from ._batch import BatchResult, broadcast_system, simulate_batch
 from ._bounds import (
@@ -28,11 +29,15 @@ from ._montecarlo import MonteCarloResult, plot_distributions, run_montecarlo, s
 from ._nlink import PAPER_LINKS, PAPER_MASS_RATIO, NLinkArm, default_links, nlink_plant
 from ._nlink_presets import arm_system, nlink_dq0, nlink_q0, nlink_reference, nlink_system
 from ._plant import TwoLinkArm, paper_plant
+from ._problem import SCHEMA as PROBLEM_SCHEMA, Problem, load_problem, paper_problem
 from ._presets import (
     CONTROLLERS, PAPER_DQ0, PAPER_GAINS, PAPER_LAMBDA, PAPER_Q0,
     gain_names, gains, make_controller, paper_system, set_gains,
 )
-from ._reference import Disturbance, ExponentialReference, paper_reference
+from ._reference import (
+    AbstractReference, Disturbance, ExponentialReference, QuinticReference, SinusoidReference, SplineReference,
+    paper_reference,
+)
 from ._scenarios import (
     PARAMETERS as SCENARIO_PARAMETERS, Distribution, ScenarioConfig, load_config as load_scenario_config,
     sample_inputs,

@@ -5,11 +5,12 @@ from typing import NamedTuple
 import equinox as eqx
 import jax.numpy as jnp
 
-from ._controllers import AbstractController
+from ._actuation import Actuation
+from ._controllers import AbstractController, ControlOutput
 from ._faults import ActuatorFault
 from ._numerics import safe_norm, solve_small
 from ._plant import TwoLinkArm
-from ._reference import Disturbance, ExponentialReference, paper_reference
+from ._reference import AbstractReference, Disturbance, paper_reference
 
 
 class Outputs(NamedTuple):
@@ -18,16 +19,20 @@ class Outputs(NamedTuple):
     q_d: jnp.ndarray
     e: jnp.ndarray  # q − q_d, rad
     s: jnp.ndarray  # sliding variable
-    u: jnp.ndarray  # control torque, N·m
+    u: jnp.ndarray  # applied control torque sat(u), N·m (held between samples under digital control)
     xi_hat: jnp.ndarray  # (3,) Ξ̂ (or the fixed Ξ)
     a1_margin: jnp.ndarray  # () Ξ1 + Ξ2‖q‖ + Ξ3‖q̇‖² − ‖Ξ̃‖ (eq. 9); ≥ 0 iff Assumption 1 holds
+    saturated: jnp.ndarray  # 1.0 on joints whose commanded |u| reaches the torque limit, else 0.0
 
 
 class ClosedLoop(eqx.Module):
     """Plant constants, controller gains and scenario; the state y = (q, q̇, z).
 
     ``plant`` is the true ("simulated") arm, ``nominal`` the model the
-    controller knows (M0, C0, G0). The vector field is a plain ``(t, y, args)``.
+    controller knows (M0, C0, G0). ``actuation`` (SPEC §11; default ``None``: the
+    paper's ideal loop) saturates the torque, adds friction to the true plant and
+    samples the law (the rollout holds its output, see `evaluate`). The vector field
+    is a plain ``(t, y, args)``.
     """
 
     plant: TwoLinkArm
@@ -35,7 +40,8 @@ class ClosedLoop(eqx.Module):
     controller: AbstractController
     fault: ActuatorFault
     disturbance: Disturbance
-    reference: ExponentialReference = paper_reference()
+    reference: AbstractReference = paper_reference()
+    actuation: Actuation | None = None
 
     def __check_init__(self):
         n = self.plant.n
@@ -49,6 +55,8 @@ class ClosedLoop(eqx.Module):
         if jnp.shape(self.disturbance.amplitude)[-1:] not in ((n,), ()):
             raise ValueError(f"disturbance must have {n} entries (one per joint), got shape "
                              f"{jnp.shape(self.disturbance.amplitude)}")
+        if self.actuation is not None and self.actuation.n != n:
+            raise ValueError(f"actuation must have {n} entries per joint, got {self.actuation.n}")
 
     @property
     def n(self) -> int:
@@ -57,19 +65,37 @@ class ClosedLoop(eqx.Module):
     def initial_state(self, q0, dq0):
         return (q0, dq0, self.controller.init_state(self.n))
 
-    def evaluate(self, t, y):
-        """Returns (dy/dt, Outputs) at (t, y): eq. 1 closed by the control law."""
+    def control(self, t, q, dq, z) -> ControlOutput:
+        """The control law at (t, q, q̇, z) with the reference at t: (u, ż, s)."""
+        return self.controller(t, q, dq, z, self.reference(t), self.nominal)
+
+    def evaluate(self, t, y, held: ControlOutput | None = None, noise=None):
+        """Returns (dy/dt, Outputs) at (t, y): eq. 1 closed by the control law.
+
+        ``held``: the law's output of the last sample (digital control), else the law is
+        evaluated at (t, y), on the measurement q + δq, q̇ + δq̇ when ``noise`` = (δq, δq̇).
+        The actuator applies sat(u); the fault acts on it; friction opposes q̇ (SPEC §11).
+        """
         q, dq, z = y
         ref = self.reference(t)
-        u, dz, s = self.controller(t, q, dq, z, ref, self.nominal)
+        if held is None:
+            qm, dqm = (q, dq) if noise is None else (q + noise[0], dq + noise[1])
+            u, dz, s = self.controller(t, qm, dqm, z, ref, self.nominal)
+        else:
+            u, dz, s = held
+        act = self.actuation
+        saturated = jnp.zeros_like(u) if act is None else act.saturated(u)
+        u = u if act is None else act.saturate(u)
         tau = u + self.disturbance(t) + self.fault(t, q, dq, u)
+        if act is not None:
+            tau = tau - act.friction(dq)
         ddq = self.plant.forward_dynamics(q, dq, tau)
         # Ξ̃ = q̈ − q̈_d − M0⁻¹u − Ω = q̈ − M0⁻¹(u − C0 q̇ − G0) (eq. 7).
         nom = self.nominal
         xi_tilde = ddq - solve_small(nom.M(q), u - nom.Cqdot(q, dq) - nom.G(q))
         xi = self.controller.xi_bound().astype(q.dtype)
         margin = xi[0] + xi[1] * safe_norm(q) + xi[2] * jnp.sum(dq * dq) - safe_norm(xi_tilde)
-        out = Outputs(ref[0], q - ref[0], s, u, self.controller.xi_hat(z).astype(q.dtype), margin)
+        out = Outputs(ref[0], q - ref[0], s, u, self.controller.xi_hat(z).astype(q.dtype), margin, saturated)
         return (dq, ddq, dz), out
 
     def vector_field(self, t, y, args=None):

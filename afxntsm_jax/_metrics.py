@@ -25,6 +25,7 @@ class MetricState(NamedTuple):
     t_last_s_out: jnp.ndarray  # last t_k with ‖s‖ > ε_s
     min_margin: jnp.ndarray  # min_k Assumption-1 margin
     xi_hat: jnp.ndarray  # (3,) latest Ξ̂
+    saturated_time: jnp.ndarray  # (n,) ∫ 1{|u_i| ≥ limit_i} dt (trapezoid)
 
 
 class Metrics(NamedTuple):
@@ -44,6 +45,7 @@ class Metrics(NamedTuple):
     reaching_time: jnp.ndarray  # first t with ‖s‖ ≤ ε_s until T
     assumption1_margin: jnp.ndarray  # min over t of Ξ1 + Ξ2‖q‖ + Ξ3‖q̇‖² − ‖Ξ̃‖
     xi_hat_final: jnp.ndarray  # (3,)
+    saturated_fraction: jnp.ndarray  # (n,) fraction of [0, T] with the actuator at its torque limit
 
 
 def init(n: int, dtype) -> MetricState:
@@ -52,7 +54,7 @@ def init(n: int, dtype) -> MetricState:
     return MetricState(
         n_points=zs, sum_e2=z, max_abs_u=z, energy=zs, total_variation=z, u_prev=z,
         post_sum_e2=z, post_n=zs, post_peak=z, t_last_e_out=zs - 1, t_last_s_out=zs - 1,
-        min_margin=zs + jnp.inf, xi_hat=jnp.zeros(3, dtype),
+        min_margin=zs + jnp.inf, xi_hat=jnp.zeros(3, dtype), saturated_time=z,
     )
 
 
@@ -75,6 +77,7 @@ def update(m: MetricState, t, out, weight, t_f, epsilon, epsilon_s) -> MetricSta
         t_last_s_out=jnp.where(safe_norm(out.s) > epsilon_s, t, m.t_last_s_out),
         min_margin=jnp.minimum(m.min_margin, out.a1_margin),
         xi_hat=out.xi_hat,
+        saturated_time=m.saturated_time + weight * out.saturated,
     )
 
 
@@ -99,4 +102,5 @@ def finalize(m: MetricState, t_final, dt) -> Metrics:
         reaching_time=_first_time_inside(m.t_last_s_out, t_final, dt),
         assumption1_margin=m.min_margin,
         xi_hat_final=m.xi_hat,
+        saturated_fraction=m.saturated_time / t_final,
     )

@@ -190,31 +190,37 @@ def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, den
         return _metrics.update(m, t, out, w, t_f, opts.epsilon, opts.epsilon_s), out
 
     solver = _SOLVERS[opts.solver]()
+    act = system.actuation
+    sampled, noisy = act is not None and act.sampled, act is not None and act.noisy
 
     if not opts.adaptive:
         h = jnp.asarray(dt, dtype)
+        control, ctl0 = _sampler(system, y0, dt, dtype)
 
-        def advance(y, status, i, k1):
-            y1 = explicit_rk_step(solver, system.vector_field, step_t(i), y, h, k1)
+        def advance(y, status, i, ctl):
+            ctl, kw = control(i, y, ctl)
+            k1, out = system.evaluate(step_t(i), y, **kw)  # outputs at t_i and RK stage 1
+            field = lambda t, y_: system.evaluate(t, y_, **kw)[0]  # noqa: E731
+            y1 = explicit_rk_step(solver, field, step_t(i), y, h, k1)
             status = jnp.where(status == OK, _health(y1, opts.divergence_bound), status)
-            return _tree_where(status == OK, y1, y), status
+            return _tree_where(status == OK, y1, y), status, ctl, out
 
         def body(carry, k):
-            y0_k, status, m = carry
-            k1, out = system.evaluate(grid_t(k), y0_k)  # one evaluation: outputs at t_k and RK stage 1
+            y0_k, status, m, ctl = carry
+            y, status, ctl, out = advance(y0_k, status, k * se, ctl)
             m, _ = observe(m, k, y0_k, out)
-            y, status = advance(y0_k, status, k * se, k1)
             if se > 1:
-                sub = lambda j, c: advance(*c, k * se + j, system.vector_field(step_t(k * se + j), c[0]))  # noqa: E731
-                y, status = jax.lax.fori_loop(1, se, sub, (y, status))
-            return (y, status, m), ((y0_k, out) if dense else None)
+                sub = lambda j, c: advance(*c, k * se + j)[:3]  # noqa: E731
+                y, status, ctl = jax.lax.fori_loop(1, se, sub, (y, status, ctl))
+            return (y, status, m, ctl), ((y0_k, out) if dense else None)
 
         # Every carry leaf made to depend on q0 (by a 0 that XLA folds away), so that under vmap
         # the scan is batched in one pass: its batching rule re-batches the whole body each time
         # a carry turns out batched (3 passes, 40 % of the scalarised step's trace time).
         dep = jnp.where(q0[0] == q0[0], 0, 0)
-        carry0 = jax.tree_util.tree_map(lambda x: x + dep.astype(x.dtype), (y0, jnp.asarray(OK), m0))
-        if opts.scalarize:  # the carry as entries (see split_entries)
+        carry0 = jax.tree_util.tree_map(lambda x: x + dep.astype(x.dtype), (y0, jnp.asarray(OK), m0, ctl0))
+        scalarized = opts.scalarize and not (sampled or noisy)  # (random bits and integer sampling clocks)
+        if scalarized:  # the carry as entries (see split_entries)
             carry0, rebuild = split_entries(carry0)
             body_arrays = body
 
@@ -225,8 +231,12 @@ def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, den
             body = scalarize(body)
         body = jax.checkpoint(body, prevent_cse=False)  # safe inside scan
         carry, stacked = jax.lax.scan(body, carry0, jnp.arange(N))
-        yN, status, m = rebuild(carry) if opts.scalarize else carry
+        yN, status, m, ctl = rebuild(carry) if scalarized else carry
+        _, kw = control(N * se, yN, ctl)
+        m, out_N = observe(m, N, yN, system.evaluate(grid_t(N), yN, **kw)[1])
     else:
+        if sampled or noisy:
+            raise ValueError("actuation.sample_period and noise need fixed steps (adaptive = false)")
         term = diffrax.ODETerm(system.vector_field)
         ts = grid_t(jnp.arange(N + 1))
         controller = diffrax.ClipStepSizeController(
@@ -247,8 +257,8 @@ def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, den
         yN = jax.tree_util.tree_map(lambda x: x[-1], ys)
         m, stacked = jax.lax.scan(body, m0, (jnp.arange(N), y_init))
         status = jnp.where(sol.result == diffrax.RESULTS.successful, _health(yN, opts.divergence_bound), SOLVER_FAILURE)
+        m, out_N = observe(m, N, yN)
 
-    m, out_N = observe(m, N, yN)
     metrics = _metrics.finalize(m, opts.t1, dt_out)
     if not dense:
         return metrics, status, None
@@ -258,6 +268,53 @@ def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, den
     outs = jax.tree_util.tree_map(append, outs, out_N)
     traj = Trajectory(grid_t(jnp.arange(N + 1)), ys[0], ys[1], outs)
     return metrics, status, traj
+
+
+def _sampler(system: ClosedLoop, y0, dt, dtype):
+    """The controller clock of the rollout: (control, ctl0) (SPEC §11).
+
+    ``control(i, y, ctl) -> (ctl, kw)`` runs before integration step i and gives the keyword
+    arguments of `ClosedLoop.evaluate` for that step. Continuous control (no actuation or no
+    sample period): the law is evaluated at every RK stage, on the state plus the noise of step
+    i if any. Digital control: at steps i ≡ 0 mod T_s/dt the law is evaluated once on the
+    measurement of d samples earlier (a FIFO of d measurements in ``ctl``) and its output
+    (u, ż, s) is held; the carry ``ctl`` is (held, FIFO), () when there is no clock.
+    """
+    act = system.actuation
+    if act is None or not (act.sampled or act.noisy):
+        return lambda i, y, ctl: (ctl, {}), ()
+    if not act.sampled:
+        return lambda i, y, ctl: (ctl, {"noise": act.noise(i, dtype)}), ()
+    m = act.samples_per_period(dt)
+    d = act.delay_samples
+
+    def measure(i, y):
+        q, dq, _ = y
+        t = jnp.asarray(i * dt, dtype)
+        if act.noisy:
+            nq, ndq = act.noise(i // m, dtype)
+            q, dq = q + nq, dq + ndq
+        return t, q, dq
+
+    def control(i, y, ctl):
+        held, fifo = ctl
+        meas = measure(i, y)
+        if d:
+            seen = jax.tree_util.tree_map(lambda b: b[0], fifo)
+            pushed = jax.tree_util.tree_map(lambda b, x: jnp.concatenate([b[1:], x[None]]), fifo, meas)
+        else:
+            seen, pushed = meas, fifo
+        t, q, dq = seen
+        new = system.control(t, q, dq, y[2])
+        now = i % m == 0
+        held, fifo = _tree_where(now, new, held), _tree_where(now, pushed, fifo)
+        return (held, fifo), {"held": held}
+
+    meas0 = measure(0, y0)
+    held0 = jax.eval_shape(lambda: system.control(*meas0, y0[2]))
+    held0 = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), held0)
+    fifo0 = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (d,) + x.shape), meas0) if d else ()
+    return control, (held0, fifo0)
 
 
 def cast(tree, dtype):

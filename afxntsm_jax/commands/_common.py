@@ -109,3 +109,37 @@ def vector(name, values, n):
     if not np.all(np.isfinite(v)):
         raise ValueError(f"{name} must be finite, got {v.tolist()}")
     return jnp.asarray(v)
+
+
+def add_problem_options(p, *, case_default=None):
+    """--problem FILE, --case NAME (a shipped problem) and --param SECTION.KEY=VALUE (any key of SCHEMA)."""
+    g = p.add_argument_group("problem (SPEC §10; flags override the file)")
+    g.add_argument("--problem", metavar="FILE", help="problem file (.toml, or the .json a command printed)")
+    g.add_argument("--case", choices=("paper1", "paper2"), default=None,
+                   help=f"a shipped problem, examples/NAME.toml (default {case_default or 'paper2'})")
+    g.add_argument("--param", metavar="SECTION.KEY=VALUE", nargs="+", action="extend", default=[],
+                   help="set any key of the problem, VALUE a TOML value: actuation.torque_limit=300, "
+                   "actuation.sample_period=1e-3, reference.kind='\"sinusoid\"', robot.m=[0.6,1.4]")
+
+
+def load_problem_args(args, default_case="paper2"):
+    """The `Problem` of --problem or --case (one of them), then --param changes."""
+    import tomllib
+
+    from afxntsm_jax import load_problem, paper_problem
+
+    if args.problem is not None and args.case is not None:
+        raise ValueError("give --problem FILE or --case NAME, not both")
+    problem = load_problem(args.problem) if args.problem is not None else paper_problem(args.case or default_case)
+    changes = {}
+    for item in args.param:
+        name, sep, value = item.partition("=")
+        sec, dot, key = name.strip().partition(".")
+        if not sep or not dot or not key:
+            raise ValueError(f"--param expects SECTION.KEY=VALUE, got {item!r}")
+        try:
+            v = tomllib.loads(f"x = {value}")["x"]
+        except tomllib.TOMLDecodeError:
+            v = value  # a bare string
+        changes[f"{sec}.{key}"] = v
+    return problem.replace(changes) if changes else problem

@@ -1,122 +1,105 @@
-"""`afxntsm simulate`: one closed-loop run of the 2-DOF arm, metrics as JSON, optional plot."""
+"""`afxntsm simulate`: one closed-loop run of a problem (SPEC §10), metrics as JSON, optional plot."""
 
 import sys
-
-import jax.numpy as jnp
 
 import afxntsm_jax as afx
 
 from afxntsm_jax._io import check_output_file
 from afxntsm_jax.plotting import figure_format
 
-from ._common import add_set_option, count, finite, metrics_dict, parse_sets, positive, print_json, vector
+from afxntsm_jax._problem import SCHEMA
 
-#: Presets (SPEC §7): options given explicitly override them.
-CASES = {
-    "paper1": dict(controller="fxntsm", fault=False),
-    "paper2": dict(controller="afxntsm", fault=True, fault_time=2.0, fault_gain=0.7, fault_joint=2),
-}
-
+from ._common import (
+    add_problem_options, add_set_option, count, finite, load_problem_args, metrics_dict, parse_sets, positive,
+    print_json, vector,
+)
 
 def add_parser(sub):
     p = sub.add_parser("simulate", help="simulate one closed-loop trajectory",
-                       description="Simulate one closed-loop trajectory of the paper's 2-DOF arm, or of a "
-                       "planar N-link arm with the Lagrangian M, C, G by autodiff (--links N).")
-    p.add_argument("--case", choices=sorted(CASES), default="paper2", help="preset scenario (default paper2)")
+                       description="Simulate one closed-loop trajectory of a problem (--problem FILE, or a shipped "
+                       "--case: the paper's 2-DOF arm), flags overriding the file; --links N runs the planar N-link "
+                       "arm with the Lagrangian M, C, G by autodiff.")
+    add_problem_options(p)
+    d = SCHEMA["run"]
     p.add_argument("--controller", help="controller: " + ", ".join(afx.CONTROLLERS))
-    p.add_argument("--links", type=count, default=2, metavar="N",
-                   help="number of links N >= 2 (default 2: the paper's closed-form arm; N > 2: the "
-                   "default N-link arm of afxntsm_jax._nlink_presets)")
+    p.add_argument("--links", type=count, metavar="N",
+                   help="number of links N >= 2 (N > 2: the planar N-link arm of afxntsm_jax._nlink_presets)")
     p.add_argument("--q0", nargs="+", type=finite, metavar="Q", help="initial joint angles, rad (N values)")
     p.add_argument("--dq0", nargs="+", type=finite, metavar="D", help="initial joint rates, rad/s (N values)")
-    p.add_argument("--t-final", type=positive, default=10.0, help="horizon T, s (default 10)")
-    p.add_argument("--dt", type=positive, default=1e-3, help="RK4 step and output spacing, s (default 1e-3)")
-    p.add_argument("--solver", default="rk4", help="diffrax solver name (default rk4)")
-    p.add_argument("--adaptive", action="store_true", help="adaptive step (use with --solver tsit5)")
-    p.add_argument("--dtype", choices=("float64", "float32"), default="float64")
+    p.add_argument("--t-final", type=positive, help=f"horizon T, s (default {d['t_final'].default:g})")
+    p.add_argument("--dt", type=positive, help=f"RK4 step and output spacing, s (default {d['dt'].default:g})")
+    p.add_argument("--solver", help=f"diffrax solver name (default {d['solver'].default})")
+    p.add_argument("--adaptive", action="store_true", default=None, help="adaptive step (use with --solver tsit5)")
+    p.add_argument("--dtype", choices=("float64", "float32"))
     p.add_argument("--fault-time", type=finite, help="fault time t_f, s")
     p.add_argument("--fault-gain", type=finite, help="actuator gain fault: F_j = gain * u_j")
-    p.add_argument("--fault-bias", type=finite, default=0.0, help="constant bias torque on the faulty joint, N·m")
+    p.add_argument("--fault-bias", type=finite, help="constant bias torque on the faulty joint, N·m")
     p.add_argument("--fault-zeta", type=float, help="fault development rate ζ, 1/s (absent = abrupt)")
     p.add_argument("--fault-joint", type=count, help="faulty joint, 1-based")
     p.add_argument("--no-fault", action="store_true", help="no actuator fault")
-    p.add_argument("--epsilon", type=positive, default=1e-3, help="settling band on max |e_i|, rad")
+    p.add_argument("--epsilon", type=positive, help="settling band on max |e_i|, rad")
     add_set_option(p)
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout (the resolved problem "
+                   "under \"problem\": save it and pass it to --problem to repeat the run)")
     p.add_argument("--plot", metavar="FILE.png", help="write a figure of q, e, u and s")
     p.set_defaults(run=run)
 
 
-def scenario(args) -> dict:
-    """The resolved configuration: preset, then explicit options."""
-    cfg = dict(CASES[args.case])
-    for key in ("controller", "fault_time", "fault_gain", "fault_joint"):
-        if getattr(args, key) is not None:
-            cfg[key] = getattr(args, key)
-    if any(getattr(args, k) is not None for k in ("fault_time", "fault_gain", "fault_joint", "fault_zeta")):
-        cfg["fault"] = True
+_FAULT_FLAGS = {"fault_time": "time", "fault_gain": "gain", "fault_bias": "bias", "fault_zeta": "zeta",
+                "fault_joint": "joint"}
+
+
+def problem(args):
+    """The problem of --problem/--case, then --param, then the flags."""
+    prob = load_problem_args(args)
+    changes = {}
+    if args.links is not None:
+        if args.links < 2:
+            raise ValueError(f"--links must be >= 2, got {args.links}")
+        if args.links != prob.n or (args.links > 2 and prob.robot["model"] == "paper2dof"):
+            changes.update({"robot.model": "paper2dof" if args.links == 2 else "planar", "robot.links": args.links})
+    if args.controller is not None:
+        changes["controller.name"] = args.controller
+    for flag, key in (("q0", "initial.q0"), ("dq0", "initial.dq0")):
+        if getattr(args, flag) is not None:
+            changes[key] = list(getattr(args, flag))
+    for flag in ("t_final", "dt", "solver", "adaptive", "dtype", "epsilon"):
+        if getattr(args, flag) is not None:
+            changes[f"run.{flag}"] = getattr(args, flag)
+    if args.gains:
+        changes["controller.gains"] = {**prob.controller["gains"], **parse_sets(args.gains)}
+    fault = {key: getattr(args, flag) for flag, key in _FAULT_FLAGS.items() if getattr(args, flag) is not None}
     if args.no_fault:
-        cfg["fault"] = False
-    cfg.setdefault("fault_time", 2.0)
-    cfg.setdefault("fault_gain", 0.7)
-    cfg.setdefault("fault_joint", 2)
-    cfg["fault_zeta"] = args.fault_zeta if args.fault_zeta is not None else float("inf")
-    cfg["fault_bias"] = args.fault_bias
-    if args.links < 2:
-        raise ValueError(f"--links must be >= 2, got {args.links}")
-    cfg["links"] = args.links
-    cfg["q0"] = list(args.q0) if args.q0 is not None else list(afx.nlink_q0(args.links))
-    cfg["dq0"] = list(args.dq0) if args.dq0 is not None else list(afx.nlink_dq0(args.links))
-    return cfg
-
-
-def build(cfg, gains_override):
-    """The closed loop of a resolved configuration."""
-    controller = afx.make_controller(cfg["controller"], **gains_override)
-    n = cfg["links"]
-    if cfg["fault"]:
-        j = cfg["fault_joint"]
-        if not 1 <= j <= n:
-            raise ValueError(f"--fault-joint must be in 1..{n} for the {n}-DOF arm, got {j}")
-        fault = afx.ActuatorFault(
-            t_f=cfg["fault_time"], zeta=jnp.full(n, cfg["fault_zeta"]),
-            gain=jnp.zeros(n).at[j - 1].set(cfg["fault_gain"]),
-            bias=jnp.zeros(n).at[j - 1].set(cfg["fault_bias"]),
-        )
-    else:
-        fault = afx.no_fault(n)
-    return afx.arm_system(n, controller, fault)
+        changes["fault"] = []
+    elif fault:  # on the problem's first fault, or a new one like the Case-2 fault
+        first = prob.to_dict()["fault"][:1] or afx.paper_problem("paper2").to_dict()["fault"]
+        changes["fault"] = [{**first[0], **fault}]
+    prob = prob.replace(changes) if changes else prob
+    if args.q0 is not None or args.dq0 is not None:  # the flags' own names in the errors
+        vector("--q0", prob.initial["q0"], prob.n), vector("--dq0", prob.initial["dq0"], prob.n)
+    return prob
 
 
 def run(args):
     if args.plot is not None:
         check_output_file(args.plot, "--plot")
         figure_format(args.plot, "--plot")
-    cfg = scenario(args)
-    system = build(cfg, parse_sets(args.gains))
-    opts = afx.SimOptions(t1=args.t_final, dt=args.dt, solver=args.solver, adaptive=args.adaptive,
-                          epsilon=args.epsilon)
-    q0, dq0 = vector("--q0", cfg["q0"], system.n), vector("--dq0", cfg["dq0"], system.n)
-    dtype = jnp.float32 if args.dtype == "float32" else jnp.float64
-    print(f"simulating {cfg['controller']} for {opts.t1:g} s (dt = {opts.dt:g} s, {args.solver})...", file=sys.stderr)
-    sol = afx.simulate(system, q0, dq0, opts, dtype=dtype)
+    prob = problem(args)
+    system, opts = prob.system(), prob.options()
+    q0, dq0 = prob.initial_state()
+    name = prob.controller["name"]
+    print(f"simulating {name} for {opts.t1:g} s (dt = {opts.dt:g} s, {opts.solver})...", file=sys.stderr)
+    sol = afx.simulate(system, q0, dq0, opts, dtype=prob.dtype)
     m = metrics_dict(sol.metrics)
-    out = {
-        "rms": m["rms"], "max_abs_u": m["max_abs_u"], "energy": m["energy"],
-        "chattering": m["chattering"],
-        "settling_time": m["settling_time"], "reaching_time": m["reaching_time"],
-        "xi_hat_final": m["xi_hat_final"], "post_fault_rms": m["post_fault_rms"],
-        "post_fault_peak": m["post_fault_peak"], "assumption1_margin": m["assumption1_margin"],
-        "status": sol.status,
-        "config": {**cfg, "gains": afx.gains(system.controller), "t_final": opts.t1, "dt": opts.dt,
-                   "solver": opts.solver, "adaptive": opts.adaptive, "dtype": args.dtype,
-                   "epsilon": opts.epsilon},
-    }
+    out = {**{k: m[k] for k in ("rms", "max_abs_u", "energy", "chattering", "settling_time", "reaching_time",
+                                "xi_hat_final", "post_fault_rms", "post_fault_peak", "assumption1_margin",
+                                "saturated_fraction")},
+           "status": sol.status, "gains": afx.gains(system.controller), "problem": prob.to_dict()}
+    t_f = min((f["time"] for f in prob.fault), default=None)
     if args.plot:
         from afxntsm_jax.plotting import plot_trajectory
 
-        plot_trajectory(sol, args.plot, title=f"{cfg['controller']} ({args.case})",
-                        t_f=cfg["fault_time"] if cfg["fault"] else None)
+        plot_trajectory(sol, args.plot, title=f"{name} ({args.problem or args.case or 'paper2'})", t_f=t_f)
         print(f"wrote {args.plot}", file=sys.stderr)
     if args.json:
         print_json(out)
