@@ -109,10 +109,14 @@ def actuation(n: int, *, torque_limit=jnp.inf, viscous=0.0, coulomb=0.0, coulomb
               sample_period=None, delay_samples: int = 0, noise_q=None, noise_dq=None, seed: int = 0) -> Actuation:
     """An `Actuation` for n joints: each per-joint value a scalar or n values; noise from ``seed``.
 
-    ``noise_q``/``noise_dq``: give one and the other defaults to 0; neither: no noise drawn."""
+    ``noise_q``/``noise_dq``: give one and the other defaults to 0; neither, or both 0: no noise is
+    drawn (then the run is bitwise the noise-free one; an `Actuation` built with zero stds draws
+    zeros, and agrees with it to rounding, ~1e-15 relative, being another XLA program)."""
     if noise_q is not None or noise_dq is not None:
         noise_q = _joint_array("noise_q", 0.0 if noise_q is None else noise_q, n)
         noise_dq = _joint_array("noise_dq", 0.0 if noise_dq is None else noise_dq, n)
+        if not (jnp.any(noise_q != 0) or jnp.any(noise_dq != 0)):
+            noise_q = noise_dq = None
     if sample_period is not None:
         sample_period = jnp.asarray(sample_period, jnp.result_type(float))
     return Actuation(

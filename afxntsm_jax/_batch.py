@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from ._actuation import check_sampling
 from ._metrics import Metrics
 from ._simulate import OK, SimOptions, mask_failed, prepare, rollout
 
@@ -91,6 +92,7 @@ def simulate_batch(
     sharded over all local devices. The last chunk is padded, so one compilation serves every chunk.
     """
     system, q0, dq0 = prepare(system, q0, dq0, dtype, batched=True)
+    check_sampling(system.actuation, opts.dt, adaptive=opts.adaptive)
     B = q0.shape[0]
     if system_axis not in (None, 0):
         raise ValueError(f"system_axis must be None or 0, got {system_axis!r}")

@@ -57,7 +57,7 @@ def _check_times(key: str, times, *, nonnegative: bool) -> np.ndarray:
     if bad.size:
         k = int(bad[0]) + 1
         raise ValueError(f"{key} must be strictly increasing, got {_show(t)} "
-                         f"({key}[{k}] = {t[k]!r} <= {key}[{k - 1}] = {t[k - 1]!r})")
+                         f"({key}[{k}] = {float(t[k])!r} <= {key}[{k - 1}] = {float(t[k - 1])!r})")
     if nonnegative and t[0] < 0:
         raise ValueError(f"{key} must start at or after 0 s, got {_show(t)}")
     return t
@@ -304,7 +304,8 @@ class SplineReference(AbstractReference):
         rows = []
         for i, row in lines:
             if len(row) != width:
-                raise ValueError(f"{name}: line {i}: expected {width} columns (t, q1 … q{width - 1}), "
+                joints = ", ".join(f"q{j}" for j in range(1, width)) if width <= 3 else f"q1 … q{width - 1}"
+                raise ValueError(f"{name}: line {i}: expected {width} columns (t, {joints}), "
                                  f"got {len(row)}: {','.join(row)!r}")
             numbers = []
             for j, field in enumerate(row, start=1):

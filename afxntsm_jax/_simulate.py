@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _metrics
+from ._actuation import check_sampling
 from ._checks import check, check_admissible
 from ._closed_loop import ClosedLoop, Outputs
 from ._rk4 import RK4
@@ -395,6 +396,7 @@ def simulate(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, dt
     memory is refused before it starts, with the estimate.
     """
     system, q0, dq0 = prepare(system, q0, dq0, dtype)
+    check_sampling(system.actuation, opts.dt, adaptive=opts.adaptive)
     _check_dense_memory(system, q0, dq0, opts)
     metrics, status, traj = _rollout_dense(system, q0, dq0, opts)
     traj = jax.tree_util.tree_map(np.asarray, traj)

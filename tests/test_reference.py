@@ -34,8 +34,19 @@ REFERENCES = {"exponential": afx.paper_reference, "sinusoid": sinusoid, "quintic
 KNOTS = {"exponential": (), "sinusoid": (), "quintic": QUINTIC_T, "spline": SPLINE_T}
 
 
+@eqx.filter_jit
+def _vmapped(ref, ts):
+    return jax.vmap(ref)(ts)
+
+
 def _eval(ref, ts):
-    return jax.jit(jax.vmap(ref))(jnp.asarray(ts))
+    """(q_d, q̇_d, q̈_d) at each of ts, each (len(ts), n), jit-compiled (a reference is static)."""
+    return _vmapped(ref, jnp.asarray(ts))
+
+
+@eqx.filter_jit
+def _grad_of_acceleration(ref, ts):
+    return jax.vmap(jax.grad(lambda t: jnp.sum(ref(t)[2])))(ts)
 
 
 def _sample_times(knots, seed=0):
@@ -129,7 +140,9 @@ def test_quintic_held_outside_and_continuous():
 
 
 @pytest.mark.parametrize("times, waypoints, match", [
-    ([0.0, 2.0, 1.0], [[0.0]] * 3, r"reference\.times must be strictly increasing, got \[0\.0, 2\.0, 1\.0\]"),
+    ([0.0, 2.0, 1.0], [[0.0]] * 3,
+     r"reference\.times must be strictly increasing, got \[0\.0, 2\.0, 1\.0\] "
+     r"\(reference\.times\[2\] = 1\.0 <= reference\.times\[1\] = 2\.0\)$"),
     ([0.0, 1.0, 1.0], [[0.0]] * 3, r"reference\.times must be strictly increasing, got \[0\.0, 1\.0, 1\.0\]"),
     ([1.0], [[0.0]], r"reference\.times must be a 1-D sequence of at least 2 times \(s\), got \[1\.0\]"),
     ([0.0, np.inf], [[0.0]] * 2, r"reference\.times must be finite, got \[0\.0, inf\]"),
@@ -192,8 +205,8 @@ def test_csv_round_trip(tmp_path, header):
     ("t,q1\n0,0\ninf,1\n", r"line 3, column 1: value must be finite, got 'inf'"),
     ("0,0\n1,1\n1,2\n", r"line 3, column 1: time must be strictly increasing, got 1\.0 after 1\.0 \(line 2\)"),
     ("0,0\n2,1\n1,2\n", r"line 3, column 1: time must be strictly increasing, got 1\.0 after 2\.0"),
-    ("t,q1,q2\n0,0,0\n1,1\n", r"line 3: expected 3 columns \(t, q1 … q2\), got 2: '1,1'"),
-    ("0,0,0\n1,1,1,1\n", r"line 2: expected 3 columns \(t, q1 … q2\), got 4"),
+    ("t,q1,q2\n0,0,0\n1,1\n", r"line 3: expected 3 columns \(t, q1, q2\), got 2: '1,1'"),
+    ("0,0,0,0\n1,1,1\n", r"line 2: expected 4 columns \(t, q1 … q3\), got 3"),
     ("t\n0\n1\n", r"line 1: needs at least 2 columns \(t, q1, …, qn\), got 1: 't'"),
     ("0\n1\n", r"line 1: needs at least 2 columns"),
     ("t,q1\n0,0\n", r"needs at least 2 data rows \(t, q1, …, qn\), got 1"),
@@ -239,7 +252,7 @@ def test_float32_and_finite_gradients_at_knots(name):
     if name == "quintic":  # waypoints hit exactly in float32 too
         assert np.array_equal(np.asarray(_eval(ref, np.float32(QUINTIC_T))[0]), np.float32(QUINTIC_W))
     for dtype in (jnp.float32, jnp.float64):
-        g = jax.vmap(jax.grad(lambda t: jnp.sum(ref(t)[2])))(jnp.asarray(ts, dtype))
+        g = _grad_of_acceleration(ref, jnp.asarray(ts, dtype))  # d(Σ q̈_d)/dt: third derivative
         assert g.dtype == dtype and bool(jnp.all(jnp.isfinite(g)))
 
 
