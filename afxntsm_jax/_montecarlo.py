@@ -42,13 +42,15 @@ SUMMARY_METRICS = {
     "settling_time": lambda m: m.settling_time,
     "max_abs_u": lambda m: np.max(m.max_abs_u, axis=1),
     "energy": lambda m: m.energy,
+    "chattering": lambda m: np.max(m.chattering, axis=1),
+    "saturated_fraction": lambda m: np.max(m.saturated_fraction, axis=1),
 }
 #: Units of `SUMMARY_METRICS`, for figures.
 UNITS = {"rms_e1": "rad", "rms_e2": "rad", "post_fault_peak": "rad", "settling_time": "s",
-         "max_abs_u": "N·m", "energy": "N²·m²·s"}
-_FORMAT = 2
+         "max_abs_u": "N·m", "energy": "N²·m²·s", "chattering": "N·m/s", "saturated_fraction": "of T"}
+_FORMAT = 3
 #: Files a run writes at the top of its output folder.
-OUTPUT_FILES = ("results.npz", "summary.json", "cdf.png", "hist.png")
+OUTPUT_FILES = ("results.npz", "results.parquet", "summary.json", "cdf.png", "hist.png")
 
 
 class MonteCarloResult(NamedTuple):
@@ -102,9 +104,10 @@ def _controllers(names, overrides):
     return ctrls
 
 
-def _identity(config, n, seed, ctrls, opts, chunk_size, dtype) -> dict:
+def _identity(config, n, seed, ctrls, opts, chunk_size, dtype, problem=None) -> dict:
     """Everything the results depend on (the run identity of the output folder and of every chunk)."""
     return dict(
+        problem=None if problem is None else problem.to_dict(),
         n=n, seed=seed, chunk_size=chunk_size, links=config.n_joints, scenario=config.to_dict(),
         controllers={k: gains(c) for k, c in ctrls.items()}, options=dataclasses.asdict(opts),
         dtype=str(np.dtype(dtype)) if dtype is not None else str(np.dtype(float if jax.config.jax_enable_x64 else np.float32)),
@@ -164,6 +167,7 @@ def run_montecarlo(
     chunk_size: int = 1024,
     gains_override=None,
     base=None,
+    problem=None,
     dtype=None,
     progress: bool = False,
     force: bool = False,
@@ -171,7 +175,8 @@ def run_montecarlo(
     """Runs n scenarios of ``seed`` for each controller; returns a `MonteCarloResult`.
 
     ``controllers``: names in `CONTROLLERS`, all run on the same scenarios, on the arm of
-    ``config.n_joints`` joints (``base``, default as in `scenario_systems`).
+    ``config.n_joints`` joints (``base``, default as in `scenario_systems`; or ``problem``'s
+    system, a `Problem`, which then is part of the run identity).
     ``gains_override`` ({name: value}) applies to every controller having that
     gain. ``out``: a directory for chunks (resume), ``results.npz`` and
     ``summary.json``; without it nothing is written and nothing resumes. ``out`` must be new,
@@ -189,6 +194,10 @@ def run_montecarlo(
         raise ValueError(f"controller listed twice in {', '.join(names)}")
     if not (isinstance(chunk_size, int) and chunk_size >= 1):
         raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+    if problem is not None:
+        if base is not None:
+            raise ValueError("give base or problem, not both")
+        base = problem.system()
     if base is not None and base.n != config.n_joints:
         raise ValueError(f"base has {base.n} joints but the scenario config is for {config.n_joints}")
     ctrls = _controllers(names, dict(gains_override or {}))
@@ -204,7 +213,7 @@ def run_montecarlo(
 
     chunk_dir, run_id = None, None
     if out is not None:
-        identity = _identity(config, n, seed, ctrls, opts, chunk_size, dtype)
+        identity = _identity(config, n, seed, ctrls, opts, chunk_size, dtype, problem)
         run_id = identity_hash(identity)
         chunk_dir = os.path.join(out, "chunks")
         if pi == 0:
@@ -277,13 +286,23 @@ def run_montecarlo(
     )
     result = MonteCarloResult(names, inputs, metrics, status, summary)
     if out is not None:
-        save_results(result, out)
+        save_results(result, out, run_id)
     return result
 
 
-def save_results(result: MonteCarloResult, out):
+def table(result: MonteCarloResult, run_id=None):
+    """The results as a DataFrame, one row per scenario × controller (`scenario_table`)."""
+    from ._tables import scenario_table
+
+    return scenario_table(result.inputs, result.metrics, result.status,
+                          {"seed": result.summary["seed"], "run_id": run_id or ""})
+
+
+def save_results(result: MonteCarloResult, out, run_id=None):
     """Writes ``out/results.npz`` (inputs as ``input.NAME``, metrics as ``CONTROLLER.FIELD``, status
-    as ``CONTROLLER.status``) and ``out/summary.json``, both atomically."""
+    as ``CONTROLLER.status``), ``out/results.parquet`` (`table`) and ``out/summary.json``, atomically."""
+    from ._tables import write_parquet
+
     arrays = dict(controllers=np.array(result.controllers), status_names=np.array(STATUS),
                   seed=np.int64(result.summary["seed"]), n=np.int64(result.summary["n"]))
     arrays.update({f"input.{k}": v for k, v in result.inputs.items()})
@@ -292,6 +311,7 @@ def save_results(result: MonteCarloResult, out):
         arrays[f"{name}.status"] = result.status[name]
     os.makedirs(out, exist_ok=True)
     save_arrays(os.path.join(out, "results.npz"), arrays)
+    write_parquet(table(result, run_id), os.path.join(out, "results.parquet"))
     write_text(os.path.join(out, "summary.json"), json.dumps(result.summary, indent=2, allow_nan=False) + "\n")
 
 
@@ -313,7 +333,7 @@ def plot_distributions(result: MonteCarloResult, out) -> list:
     n = result.summary["n"]
     paths = []
     for kind in ("cdf", "hist"):
-        fig, axes = plt.subplots(2, 3, figsize=(14, 7.5))
+        fig, axes = plt.subplots(2, 4, figsize=(18, 7.5))
         for ax, metric in zip(axes.flat, SUMMARY_METRICS):
             finite = np.concatenate([v[metric][np.isfinite(v[metric])] for v in vals.values()])
             logx = finite.size > 0 and finite.min() > 0 and finite.max() / finite.min() > 30

@@ -127,6 +127,8 @@ SCHEMA = {
         "n": Key(64, "integer", "scenarios (sampling commands)", lambda v: v >= 1, ">= 1"),
         "seed": Key(0, "integer", "PRNG seed of the scenarios", lambda v: 0 <= v < 2**32, "in [0, 2**32)"),
         "chunk_size": Key(1024, "integer", "scenarios per chunk", lambda v: v >= 1, ">= 1"),
+        "controllers": Key(list, "names", "controllers compared on the same scenarios (montecarlo; default: "
+                           "controller.name)"),
     },
 }
 
@@ -201,6 +203,9 @@ def _read(where, key, spec: Key, value, n):
         if any(len(r) != n or any(x is None for x in r) for r in rows):
             raise _fail(where, name, f"a list of rows of {n} numbers", value)
         value = rows
+    elif kind == "names":
+        if not (isinstance(value, list) and all(isinstance(x, str) for x in value)):
+            raise _fail(where, name, "a list of controller names", value)
     elif kind == "gains":
         if not isinstance(value, dict):
             raise _fail(where, name, "a table of NAME = number", value)
@@ -239,7 +244,7 @@ def _section(where, sec, table, keys, n):
             raise ValueError(f"{where}{sec}.{key} is missing ({spec.doc})")
         else:
             d = spec.default
-            out[key] = d(out, n) if callable(d) and d is not dict else ({} if d is dict else d)
+            out[key] = d() if d in (dict, list) else d(out, n) if callable(d) else d
     return out
 
 
@@ -472,7 +477,9 @@ class Problem:
         from ._scenarios import ScenarioConfig
 
         fixed = {"q0": self.initial["q0"], "dq0": self.initial["dq0"], "mass_ratio": self.robot["mass_ratio"],
-                 "disturbance": self.disturbance["amplitude"]}
+                 "disturbance": self.disturbance["amplitude"],
+                 **{k: self.actuation[k] for k in ("torque_limit", "sample_period", "noise_q", "noise_dq", "viscous",
+                                                   "coulomb")}}
         sampled_fault = any(k.startswith("fault_") for k in self.scenario)
         if len(self.fault) > 1 and sampled_fault:
             raise ValueError("[scenario.fault_*] samples one fault: give at most one [[fault]]")

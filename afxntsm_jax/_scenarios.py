@@ -19,7 +19,16 @@ fault_bias    ()     0           constant bias torque on the faulty joint, N·m
 fault_zeta    ()     inf         development rate ζ of f (eq. 5), 1/s (``inf``: abrupt)
 mass_ratio    (n,)   1.25        true / nominal mass of each link (m1/m10, m2/m20, …)
 disturbance   (n,)   1           amplitude a of T_d(t) = a ⊙ (1 − e^{−t}), N·m
+torque_limit  (n,)   inf         actuator torque limit, N·m (SPEC §11)
+sample_period ()     0           digital control period T_s, s (0: continuous; all or none)
+noise_q       (n,)   0           std of the measurement noise on q, rad
+noise_dq      (n,)   0           std of the measurement noise on q̇, rad/s
+viscous       (n,)   0           viscous friction b, N·m·s/rad
+coulomb       (n,)   0           Coulomb friction F_c, N·m
 ============  =====  ==========  ==========================================================
+
+A problem file (`Problem.scenarios`) replaces these defaults by its own values. Scenario i's
+measurement noise is drawn from fold_in(actuation key, i).
 
 Distributions (a TOML table, `Distribution.from_spec`): ``{dist = "uniform", low,
 high}``, ``{dist = "normal", mean, std, low = -inf, high = inf}`` (a normal
@@ -40,6 +49,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._actuation import actuation
 from ._batch import broadcast_system
 from ._nlink import NLinkArm, default_links
 from ._nlink_presets import arm_system, nlink_q0
@@ -57,7 +67,15 @@ PARAMETERS = {
     "fault_zeta": ((), math.inf, "1/s"),
     "mass_ratio": ("n", 1.25, "true/nominal"),
     "disturbance": ("n", 1.0, "N·m"),
+    "torque_limit": ("n", math.inf, "N·m"),
+    "sample_period": ((), 0.0, "s"),
+    "noise_q": ("n", 0.0, "rad"),
+    "noise_dq": ("n", 0.0, "rad/s"),
+    "viscous": ("n", 0.0, "N·m·s/rad"),
+    "coulomb": ("n", 0.0, "N·m"),
 }
+#: The parameters of `Actuation` (SPEC §11).
+ACTUATION_PARAMETERS = ("torque_limit", "sample_period", "noise_q", "noise_dq", "viscous", "coulomb")
 
 _KINDS = {
     "fixed": ("value",),
@@ -296,6 +314,7 @@ def sample_inputs(config: ScenarioConfig, n: int, seed: int, *, start: int = 0) 
         out[name] = dist.transform(np.asarray(ui)).reshape((n,) + _shape(name, n_joints))
     out["fault_joint"] = out["fault_joint"].astype(np.int64)
     _check_inputs(out, n_joints, config)
+    out["index"] = np.arange(start, start + n, dtype=np.int64)
     return out
 
 
@@ -380,6 +399,13 @@ def _check_inputs(x, n_joints, config):
     _check("fault_zeta", x["fault_zeta"], lambda v: v > 0, "fault_zeta > 0", allow_inf=True)
     _check("mass_ratio", x["mass_ratio"], lambda v: v > 0, "mass_ratio > 0 (truncate a normal with low)")
     _check("disturbance", x["disturbance"], np.isfinite, "finite values")
+    _check("torque_limit", x["torque_limit"], lambda v: v > 0, "torque_limit > 0", allow_inf=True)
+    for name in ("sample_period", "noise_q", "noise_dq", "viscous", "coulomb"):
+        _check(name, x[name], lambda v: v >= 0, f"{name} >= 0")
+    ts = x["sample_period"]
+    if (ts > 0).any() and not (ts > 0).all():
+        raise ValueError("sample_period must be > 0 in every scenario or 0 (continuous) in every one, got "
+                         f"{int((ts == 0).sum())} of {ts.size} draws at 0")
 
 
 def scenario_systems(inputs: dict, controller, base=None):
@@ -418,7 +444,29 @@ def scenario_systems(inputs: dict, controller, base=None):
         onehot * f("fault_bias")[:, None], f("disturbance"),
     )
     system = eqx.tree_at(leaves, system, values)
-    return system, f("q0"), f("dq0")
+    return _with_actuation(system, base, inputs, f), f("q0"), f("dq0")
+
+
+def _with_actuation(system, base, inputs, f):
+    """The batched system with the sampled actuation: none if every draw has its default and the
+    base has none; a sample period only if the draws have one (all do); noise only if some std > 0,
+    scenario i's from fold_in(key, i)."""
+    drawn = {k: inputs[k] for k in ACTUATION_PARAMETERS if k in inputs}
+    defaults = {k: PARAMETERS[k][1] for k in drawn}
+    if base.actuation is None and all(np.all(v == defaults[k]) for k, v in drawn.items()):
+        return system
+    B, n = inputs["q0"].shape
+    act = base.actuation if base.actuation is not None else actuation(n)
+    ts = drawn.get("sample_period", np.zeros(B))
+    noisy = any(np.any(drawn.get(k, 0) > 0) for k in ("noise_q", "noise_dq"))
+    index = jnp.asarray(inputs.get("index", np.arange(B)), jnp.uint32)
+    act = eqx.tree_at(lambda a: (a.sample_period, a.noise_q, a.noise_dq, a.key), act, (
+        f("sample_period") if np.all(ts > 0) else None,
+        f("noise_q") if noisy else None, f("noise_dq") if noisy else None,
+        jax.vmap(lambda i: jax.random.fold_in(act.key, i))(index)), is_leaf=lambda x: x is None)
+    act = eqx.tree_at(lambda a: (a.torque_limit, a.viscous, a.coulomb, a.coulomb_velocity), act, (
+        f("torque_limit"), f("viscous"), f("coulomb"), jnp.broadcast_to(act.coulomb_velocity, (B, n))))
+    return eqx.tree_at(lambda s: s.actuation, system, act, is_leaf=lambda x: x is None)
 
 
 def sample_scenarios(config: ScenarioConfig, n: int, seed: int, controller="afxntsm", base=None):

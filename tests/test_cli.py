@@ -25,7 +25,7 @@ from conftest import run_cli
         (["--q0", "nan", "1"], "q0"),
         (["--controller", "pid"], "pid"),
         (["--fault-joint", "3"], "fault-joint"),
-        (["--fault-zeta", "-1"], "fault_zeta"),
+        (["--fault-zeta", "-1"], "--fault-zeta"),
     ],
 )
 def test_bad_input_one_line_error_exit_2(capsys, argv, needle):
@@ -53,18 +53,19 @@ def test_json_keys_and_overrides_after_preset(capsys, tmp_path):
     assert code == 0
     obj = json.loads(out)  # exactly one JSON object on stdout
     for key in ("rms", "max_abs_u", "energy", "settling_time", "reaching_time", "xi_hat_final",
-                "post_fault_rms", "post_fault_peak", "status", "config"):
+                "post_fault_rms", "post_fault_peak", "saturated_fraction", "status", "gains", "problem"):
         assert key in obj, key
     assert len(obj["rms"]) == 2 and len(obj["xi_hat_final"]) == 3
-    cfg = obj["config"]
-    assert cfg["controller"] == "afxntsm" and cfg["fault_time"] == 0.2 and cfg["gains"]["theta1"] == 5.0
-    assert cfg["gains"]["lambda1"] == 20.0 and cfg["t_final"] == 0.5
+    prob = obj["problem"]
+    assert prob["controller"]["name"] == "afxntsm" and prob["fault"][0]["time"] == 0.2
+    assert prob["controller"]["gains"] == {"theta1": 5.0} and obj["gains"]["theta1"] == 5.0
+    assert obj["gains"]["lambda1"] == 20.0 and prob["run"]["t_final"] == 0.5
     assert obj["status"] == "ok" and png.stat().st_size > 10_000
 
 
 def test_case1_has_no_fault_and_fixed_xi(capsys):
     code, out, _ = run_cli(capsys, "simulate", "--case", "paper1", "--t-final", "0.5", "--json")
     obj = json.loads(out)
-    assert code == 0 and obj["config"]["controller"] == "fxntsm" and obj["config"]["fault"] is False
+    assert code == 0 and obj["problem"]["controller"]["name"] == "fxntsm" and obj["problem"]["fault"] == []
     assert obj["xi_hat_final"] == [1.0, 0.5, 0.1]
     assert obj["post_fault_rms"] == [None, None]  # no fault within the horizon

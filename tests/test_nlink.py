@@ -281,8 +281,9 @@ def test_cli_links_json_lists_have_length_n(capsys):
     for key in ("rms", "max_abs_u", "chattering", "post_fault_rms", "post_fault_peak"):
         assert len(obj[key]) == 3, key
     assert len(obj["xi_hat_final"]) == 3 and obj["status"] == "ok"
-    cfg = obj["config"]
-    assert cfg["links"] == 3 and cfg["q0"] == [1.0, 1.5, -1.5] and cfg["dq0"] == [0.0, 0.0, 0.0]
+    prob = obj["problem"]
+    assert prob["robot"]["links"] == 3 and prob["robot"]["model"] == "planar"
+    assert prob["initial"]["q0"] == [1.0, 1.5, -1.5] and prob["initial"]["dq0"] == [0.0, 0.0, 0.0]
     assert max(obj["post_fault_peak"]) < POST_FAULT_BOUND
 
 

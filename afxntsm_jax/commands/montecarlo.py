@@ -9,7 +9,10 @@ import afxntsm_jax as afx
 from afxntsm_jax._checks import is_finite_number
 from afxntsm_jax._io import check_output_path
 
-from ._common import add_out_option, add_set_option, count, natural, parse_sets, positive, print_json
+from ._common import (
+    add_out_option, add_problem_options, add_set_option, count, load_problem_args, natural, parse_sets, positive,
+    print_json,
+)
 
 #: [run] keys of a config file (CLI flags override them) and their defaults.
 RUN_KEYS = dict(n=None, seed=0, controller="afxntsm", links=2, t_final=10.0, dt=1e-3, epsilon=1e-3,
@@ -51,7 +54,9 @@ def add_parser(sub):
     )
     p.add_argument("--n", type=count, help="number of scenarios (or [run] n in the config)")
     p.add_argument("--seed", type=natural, help="PRNG seed of the scenarios (default 0)")
-    p.add_argument("--config", metavar="FILE.toml", help="[scenario.NAME] distributions and [run] options")
+    add_problem_options(p)
+    p.add_argument("--config", metavar="FILE.toml", help="a Monte Carlo file of the earlier format: [scenario.NAME] "
+                   "distributions and [run] options on the paper's arm (a --problem file holds both and more)")
     p.add_argument("--sample", metavar="NAME=SPEC", action="append", default=[],
                    help="set one scenario distribution, SPEC a TOML value: 2.0, [1, 1.5] or "
                    "'{dist = \"uniform\", low = 1, high = 3}'; repeatable, overrides --config")
@@ -81,15 +86,28 @@ def add_parser(sub):
 
 
 def resolve(args):
-    """(scenario config, run options) from defaults, then --config, then flags."""
-    from afxntsm_jax._scenarios import ScenarioConfig, load_config, parse_sample_flag
+    """(scenario config, run options, problem or None) from --problem/--case (default paper2) or the
+    earlier --config format, then flags."""
+    from afxntsm_jax._scenarios import load_config, parse_sample_flag
 
     if args.links is not None and args.links < 2:
         raise ValueError(f"--links must be >= 2, got {args.links}")
     if args.out is not None:
         check_output_path(args.out)
-    config, run_opts = (load_config(args.config, args.links, check_run=check_run_table) if args.config
-                        else (ScenarioConfig.from_dict(n_joints=args.links or 2), {}))
+    problem = None
+    if args.config:
+        if args.problem or args.case or args.param:
+            raise ValueError("give --config or --problem/--case/--param, not both")
+        config, run_opts = load_config(args.config, args.links, check_run=check_run_table)
+    else:
+        problem = load_problem_args(args)
+        if args.links is not None and args.links != problem.n:
+            problem = problem.replace({"robot.model": "paper2dof" if args.links == 2 else "planar",
+                                       "robot.links": args.links})
+        config = problem.scenarios()
+        run_opts = {k: problem.run[k] for k in ("n", "seed", "t_final", "dt", "epsilon", "chunk_size", "dtype")}
+        run_opts.update(controller=problem.run["controllers"] or [problem.controller["name"]],
+                        gains=problem.controller["gains"], links=problem.n)
     opts = {**RUN_KEYS, **run_opts}
     for key in ("n", "seed", "controller", "links", "t_final", "dt", "epsilon", "chunk_size", "dtype"):
         if getattr(args, key) is not None:
@@ -105,7 +123,7 @@ def resolve(args):
     opts["controller"] = names
     if args.sample:
         config = config.replace(**dict(parse_sample_flag(s) for s in args.sample))
-    return config, opts
+    return config, opts, problem
 
 
 def _init_distributed(args):
@@ -124,9 +142,11 @@ def run(args):
 
     from afxntsm_jax._montecarlo import plot_distributions, run_montecarlo
 
-    config, o = resolve(args)
+    config, o, problem = resolve(args)
     _init_distributed(args)
     opts = afx.SimOptions(t1=float(o["t_final"]), dt=float(o["dt"]), epsilon=float(o["epsilon"]))
+    if problem is not None:
+        opts = problem.options(t1=opts.t1, dt=opts.dt, epsilon=opts.epsilon)
     opts.n_steps  # validates t_final / dt
     names = o["controller"]
     print(f"monte carlo: {o['n']} scenarios × {', '.join(names)}, {config.n_joints}-link arm, seed {o['seed']}, "
@@ -135,7 +155,7 @@ def run(args):
     result = run_montecarlo(
         config, o["n"], o["seed"], names, opts, out=args.out, chunk_size=o["chunk_size"],
         gains_override=o["gains"], dtype=jnp.float32 if o["dtype"] == "float32" else None,
-        progress=not args.no_progress, force=args.force,
+        progress=not args.no_progress, force=args.force, problem=problem,
     )
     if result is None:  # a worker process of a multi-process run: process 0 reports
         if args.json:
@@ -143,7 +163,7 @@ def run(args):
         return 0
     summary = dict(result.summary)
     if args.out:
-        files = ["results.npz", "summary.json"]
+        files = ["results.npz", "results.parquet", "summary.json"]
         if not args.no_figures:
             files += [p.rsplit("/", 1)[-1] for p in plot_distributions(result, args.out)]
         summary.update(out=args.out, files=files)

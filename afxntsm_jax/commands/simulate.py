@@ -49,6 +49,12 @@ _FAULT_FLAGS = {"fault_time": "time", "fault_gain": "gain", "fault_bias": "bias"
                 "fault_joint": "joint"}
 
 
+#: problem key → the flag that sets it (for error messages).
+_FLAG_OF = {**{f"fault[0].{key}": "--" + flag.replace("_", "-") for flag, key in _FAULT_FLAGS.items()},
+            **{f"run.{k}": "--" + k.replace("_", "-") for k in ("t_final", "dt", "solver", "dtype", "epsilon")},
+            "initial.q0": "--q0", "initial.dq0": "--dq0", "controller.name": "--controller"}
+
+
 def problem(args):
     """The problem of --problem/--case, then --param, then the flags."""
     prob = load_problem_args(args)
@@ -74,7 +80,14 @@ def problem(args):
     elif fault:  # on the problem's first fault, or a new one like the Case-2 fault
         first = prob.to_dict()["fault"][:1] or afx.paper_problem("paper2").to_dict()["fault"]
         changes["fault"] = [{**first[0], **fault}]
-    prob = prob.replace(changes) if changes else prob
+    try:
+        prob = prob.replace(changes) if changes else prob
+    except ValueError as err:  # name the flag that set the key
+        msg = str(err)
+        for key, flag in _FLAG_OF.items():
+            if key in msg and getattr(args, flag.lstrip("-").replace("-", "_")) is not None:
+                msg = msg.replace(key, flag)
+        raise ValueError(msg) from None
     if args.q0 is not None or args.dq0 is not None:  # the flags' own names in the errors
         vector("--q0", prob.initial["q0"], prob.n), vector("--dq0", prob.initial["dq0"], prob.n)
     return prob
