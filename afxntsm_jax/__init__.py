@@ -20,9 +20,10 @@ from ._controllers import (
 )
 from ._faults import ActuatorFault, gain_fault, no_fault
 from ._io import (
-    CorruptFileError, atomic_write, claim_folder, differing_keys, load_arrays, save_arrays, to_jsonable, write_json,
-    write_text,
+    CorruptFileError, atomic_write, claim_folder, differing_keys, identity_hash, load_arrays, save_arrays, to_jsonable,
+    write_json, write_text,
 )
+from ._tables import scenario_table, write_parquet
 from ._fractional import FractionalOperator
 from ._metrics import Metrics
 from ._montecarlo import MonteCarloResult, plot_distributions, run_montecarlo, summarize

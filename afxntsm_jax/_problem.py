@@ -242,9 +242,10 @@ def _section(where, sec, table, keys, n):
             out[key] = _read(where, f"{sec}.{key}", spec, table[key], n)
         elif spec.default is REQUIRED:
             raise ValueError(f"{where}{sec}.{key} is missing ({spec.doc})")
-        else:
+        else:  # read like a given value, so per-joint defaults are lists of n too
             d = spec.default
-            out[key] = d() if d in (dict, list) else d(out, n) if callable(d) else d
+            out[key] = _read(where, f"{sec}.{key}", spec, d() if d in (dict, list) else d(out, n) if callable(d) else d,
+                             n)
     return out
 
 
@@ -299,6 +300,8 @@ class Problem:
             ref_table, dict) else ref_table, SCHEMA["reference"], n)["kind"]
         ref_keys = {"kind": SCHEMA["reference"]["kind"], **_REFERENCE[kind]}
         reference = _section(where, "reference", ref_table, ref_keys, n)
+        if kind == "csv":  # resolved now, so that the resolved problem runs from any folder
+            reference["path"] = os.path.normpath(os.path.join(base_dir, reference["path"]))
         disturbance = _section(where, "disturbance", table.get("disturbance", {}), SCHEMA["disturbance"], n)
         faults = table.get("fault", [])
         if isinstance(faults, dict):
@@ -419,7 +422,7 @@ class Problem:
             return R.SinusoidReference(r["amplitude"], r["frequency"], r["phase"], r["offset"])
         if r["kind"] == "quintic":
             return R.QuinticReference(r["times"], r["waypoints"])
-        ref = R.SplineReference.from_csv(os.path.join(self.base_dir, r["path"]))
+        ref = R.SplineReference.from_csv(r["path"])
         if ref.n != n:
             raise ValueError(f"reference.path {r['path']!r} has {ref.n} joint columns, the robot {n} joints")
         return ref

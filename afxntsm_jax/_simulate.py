@@ -211,7 +211,7 @@ def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, den
             y, status, ctl, out = advance(y0_k, status, k * se, ctl)
             m, _ = observe(m, k, y0_k, out)
             if se > 1:
-                sub = lambda j, c: advance(*c, k * se + j)[:3]  # noqa: E731
+                sub = lambda j, c: advance(c[0], c[1], k * se + j, c[2])[:3]  # noqa: E731
                 y, status, ctl = jax.lax.fori_loop(1, se, sub, (y, status, ctl))
             return (y, status, m, ctl), ((y0_k, out) if dense else None)
 

@@ -26,7 +26,7 @@ def scenario_table(inputs: dict, metrics: dict, status: dict, constants: dict | 
     """A DataFrame with one row per scenario × controller.
 
     ``inputs``: {parameter: (B, ...)} shared by the controllers; ``metrics``: {controller: `Metrics`
-    (leading axis B)}; ``status``: {controller: (B,) int}; ``constants``: {column: value} for every row.
+    or {name: (B, ...)}}; ``status``: {controller: (B,) int}; ``constants``: {column: value} for every row.
     """
     import pandas as pd
 
@@ -38,7 +38,7 @@ def scenario_table(inputs: dict, metrics: dict, status: dict, constants: dict | 
         for k, v in inputs.items():
             if k != "index":
                 cols.update(_columns(k, v))
-        for k, v in m._asdict().items():
+        for k, v in (m._asdict() if hasattr(m, "_asdict") else m).items():
             cols.update(_columns(k, v))
         frames.append(pd.DataFrame(cols))
     df = pd.concat(frames, ignore_index=True)

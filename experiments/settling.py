@@ -61,8 +61,13 @@ class StudyConfig:
     chunk_size: int = 512
     dense_e0: tuple = (1e-3, 1e-2, 1e-1, 1.0, 10.0)
     dense_every: int = 10
+    #: A resolved 2-joint problem (`afx.Problem.to_dict`): its arm, reference, disturbance, actuation
+    #: and ``[scenario.*]`` draws; the grid above sets q(0), t_f and the fault. None: the paper's Case 2.
+    problem: dict | None = None
 
     def __post_init__(self):
+        if self.problem is not None and afx.Problem.from_dict(self.problem, where="problem").n != 2:
+            raise ValueError("the settling study is for 2-joint problems (its initial errors are 2-vectors)")
         if not 0 < self.e0_min <= self.e0_max:
             raise ValueError(f"need 0 < e0_min <= e0_max, got {self.e0_min}, {self.e0_max}")
         if self.per_decade < 1:
@@ -102,19 +107,23 @@ def scenarios(cfg: StudyConfig) -> dict:
                 dt=np.array([cfg.dt_for(m) for m in mags])[M])
 
 
-def _system(controller, cfg: StudyConfig, t_f):
-    """A batch of paper closed loops (true vs nominal arm, T_d) with the Case-2 fault at times t_f."""
-    base = afx.paper_system(
-        controller=controller, fault=afx.gain_fault(joint=cfg.fault_joint - 1, gain=cfg.fault_gain, t_f=0.0)
-    )
-    batch = afx.broadcast_system(base, len(t_f))
-    return eqx.tree_at(lambda s: s.fault.t_f, batch, jnp.asarray(t_f, dtype=float))
+def problem(cfg: StudyConfig) -> afx.Problem:
+    """The study's problem: ``cfg.problem``, or the paper's Case 2."""
+    return afx.paper_problem("paper2") if cfg.problem is None else afx.Problem.from_dict(cfg.problem)
 
 
-def _initial_states(system, e0):
-    """q0 = q_d(0) + e0, q̇0 = q̇_d(0) (so ė(0) = 0)."""
-    qd, dqd, _ = afx.paper_reference()(jnp.asarray(0.0))
-    return np.asarray(qd) + e0, np.broadcast_to(np.asarray(dqd), e0.shape).copy()
+def _system(controller, cfg: StudyConfig, t_f, e0):
+    """(batch of closed loops, q0, q̇0) of the grid runs: the problem's scenarios (`afx.sample_inputs`,
+    `afx.scenario_systems`, as Monte Carlo draws them) with q0 = q_d(0) + e0, q̇0 = q̇_d(0) (so
+    ė(0) = 0) and the fault F_j = gain · u_j of ``cfg`` at times t_f."""
+    prob = problem(cfg)
+    B = len(t_f)
+    inputs = afx.sample_inputs(prob.scenarios(), B, prob.run["seed"])
+    qd, dqd, _ = prob.reference_object()(jnp.asarray(0.0))
+    inputs.update(q0=np.asarray(qd) + e0, dq0=np.broadcast_to(np.asarray(dqd), e0.shape).copy(),
+                  fault_time=np.asarray(t_f, float), fault_joint=np.full(B, cfg.fault_joint),
+                  fault_gain=np.full(B, cfg.fault_gain), fault_bias=np.zeros(B), fault_zeta=np.full(B, np.inf))
+    return afx.scenario_systems(inputs, controller, prob.system())
 
 
 def _opts(cfg, dt):
@@ -133,8 +142,7 @@ def run_sweep(controller, cfg: StudyConfig, *, progress=False) -> dict:
                margin=np.full(B, np.nan), status=np.zeros(B, dtype=int))
     for dt in np.unique(sc["dt"]):
         idx = np.flatnonzero(sc["dt"] == dt)
-        system = _system(controller, cfg, sc["t_f"][idx])
-        q0, dq0 = _initial_states(system, sc["e0"][idx])
+        system, q0, dq0 = _system(controller, cfg, sc["t_f"][idx], sc["e0"][idx])
         if progress:
             print(f"  {type(controller).__name__}: {len(idx)} runs at dt = {dt:g} s", file=sys.stderr)
         res = afx.simulate_batch(system, q0, dq0, _opts(cfg, dt), system_axis=0,
@@ -167,8 +175,7 @@ def margin_traces(controller, cfg: StudyConfig, fault_time: float) -> list:
     mags = np.asarray([m for m in cfg.dense_e0 if cfg.e0_min <= m <= cfg.e0_max]
                       or sorted({cfg.e0_min, cfg.e0_max}), dtype=float)
     dt = min(cfg.dt_for(m) for m in mags)
-    system = _system(controller, cfg, np.full(len(mags), fault_time))
-    q0, dq0 = _initial_states(system, mags[:, None] * np.ones(2))
+    system, q0, dq0 = _system(controller, cfg, np.full(len(mags), fault_time), mags[:, None] * np.ones(2))
     margin = np.asarray(_dense_margins(system, jnp.asarray(q0), jnp.asarray(dq0), _opts(cfg, dt)))
     t = np.arange(margin.shape[1]) * dt
     k = max(1, int(round(cfg.dense_every * 1e-3 / dt)))
@@ -321,7 +328,7 @@ def controllers(gains: dict | None = None):
 
 
 #: Files `run_study` writes.
-OUTPUT_FILES = ("settling.png", "assumption1_margin.png", "settling.json", "settling.npz")
+OUTPUT_FILES = ("settling.png", "assumption1_margin.png", "settling.json", "settling.npz", "settling.parquet")
 
 
 def run_study(out_dir, cfg: StudyConfig = StudyConfig(), gains: dict | None = None, *,
@@ -366,10 +373,22 @@ def run_study(out_dir, cfg: StudyConfig = StudyConfig(), gains: dict | None = No
     arrays = {f"{name}_{k}": v for name, r in (("fxntsm", fx), ("ntsm", nt)) for k, v in r.items()}
     arrays.update({f"half_dt_{name}_{k}": v for name, r in halved.items() for k, v in r.items()})
     afx.save_arrays(files["npz"], arrays)
+    files["parquet"] = os.path.join(out_dir, "settling.parquet")
+    afx.write_parquet(table(fx, nt, identity), files["parquet"])
     summary["files"] = files
     summary["wall_s"] = time.time() - t_start
     afx.write_json(files["json"], summary)
     return summary
+
+
+def table(fx: dict, nt: dict, identity: dict):
+    """One row per run × controller: e0, |e0|, t_f, dt, settling and reaching time, Assumption-1 margin,
+    status, and the run identity (`afx.scenario_table`)."""
+    inputs = {k: fx[k] for k in ("e0", "magnitude", "t_f", "dt")}
+    metrics = {name: {"settling_time": r["settling"], "reaching_time": r["reaching"],
+                      "assumption1_margin": r["margin"]} for name, r in (("fxntsm", fx), ("ntsm", nt))}
+    return afx.scenario_table(inputs, metrics, {"fxntsm": fx["status"], "ntsm": nt["status"]},
+                              {"run_id": afx.identity_hash(identity)})
 
 
 def _dt_change(a: dict, b: dict) -> dict:

@@ -382,16 +382,28 @@ def test_cli_two_controllers(ref, tmp, capsys):
     for key in ("n_ok", "n_failed", "metrics"):
         assert set(summary[key]) == {"afxntsm", "ctc"}
     assert set(summary["metrics"]["ctc"]) == {"rms_e1", "rms_e2", "post_fault_peak", "settling_time",
-                                              "max_abs_u", "energy"}
+                                              "max_abs_u", "energy", "chattering", "saturated_fraction"}
     assert set(summary["metrics"]["ctc"]["energy"]) == {"n", "mean", "std", "p5", "p50", "p95", "max"}
     assert summary["n_ok"]["afxntsm"] == ref.summary["n_ok"]
     assert summary["metrics"]["afxntsm"] == ref.summary["metrics"]
     assert summary["devices"] == 1 and summary["wall_s"] > 0
-    for f in ("results.npz", "summary.json", "cdf.png", "hist.png"):
+    for f in ("results.npz", "results.parquet", "summary.json", "cdf.png", "hist.png"):
         assert (out / f).stat().st_size > 0
     with np.load(out / "results.npz") as z:
         assert z["ctc.rms"].shape == (N, 2) and z["input.q0"].shape == (N, 2)
         np.testing.assert_array_equal(z["afxntsm.rms"], ref.metrics["afxntsm"].rms)
+    # the parquet table: one row per scenario × controller, every sampled parameter and metric a column
+    import pandas as pd
+
+    df = pd.read_parquet(out / "results.parquet")
+    assert len(df) == 2 * N and set(df["controller"]) == {"afxntsm", "ctc"}
+    assert {"scenario", "status", "q0_1", "q0_2", "fault_time", "rms_1", "rms_2", "settling_time",
+            "saturated_fraction_2", "run_id"} <= set(df.columns)
+    mine = df[df["controller"] == "afxntsm"].sort_values("scenario")
+    np.testing.assert_array_equal(mine["rms_2"].to_numpy(), ref.metrics["afxntsm"].rms[:, 1])
+    np.testing.assert_array_equal(mine["q0_1"].to_numpy(), ref.inputs["q0"][:, 0])
+    by = df.groupby(["controller", df["fault_time"] > 2], observed=True)["rms_1"].mean()
+    assert by.notna().all() and len(by) >= 2
 
 
 @pytest.mark.parametrize("argv, match", [
@@ -399,7 +411,6 @@ def test_cli_two_controllers(ref, tmp, capsys):
     (["--n", "4", "--sample", "mass_ratio={dist='normal', mean=0.1, std=1.0}"], "mass_ratio must satisfy"),
     (["--n", "4", "--sample", "fault_time=oops"], "--sample fault_time"),
     (["--n", "4", "--set", "k_s=3", "--controller", "afxntsm"], "k_s belong to none"),
-    (["--seed", "1"], "number of scenarios is missing"),
     (["--n", "4", "--links", "1"], "--links must be >= 2, got 1"),
     (["--n", "4", "--links", "3", "--sample", "q0=[1.0, 1.5]"], "q0.value must be a scalar or have shape (3,)"),
 ])

@@ -51,8 +51,7 @@ def test_default_design_spans_four_decades_both_signs_both_joints():
 
 def test_initial_states_have_zero_initial_error_rate():
     e0 = np.array([[1e-3, -2.0], [0.0, 5.0]])
-    system = study._system(afx.make_controller("fxntsm"), TINY_CFG, np.array([math.inf, 1.0]))
-    q0, dq0 = study._initial_states(system, e0)
+    system, q0, dq0 = study._system(afx.make_controller("fxntsm"), TINY_CFG, np.array([math.inf, 1.0]), e0)
     qd, dqd, _ = afx.paper_reference()(jnp.asarray(0.0))
     assert_allclose(q0 - np.asarray(qd), e0, rtol=0, atol=1e-15)
     assert_allclose(dq0, np.broadcast_to(np.asarray(dqd), e0.shape), rtol=0, atol=0)

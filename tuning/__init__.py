@@ -16,6 +16,7 @@ from ._loop import (
     tune,
 )
 from ._objective import (
-    TERMS, Objective, Scenarios, Weights, calibrate, make_objective, make_scenarios, member_metrics, with_gains,
+    TERMS, Objective, Scenarios, Weights, calibrate, make_objective, make_scenarios, member_metrics, problem_scenarios,
+    with_gains,
 )
 from ._tuner import Tuner, TunerState, default_optimizer

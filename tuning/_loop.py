@@ -43,12 +43,14 @@ from afxntsm_jax.plotting import pyplot, save_figure
 
 from ._baseline import nelder_mead
 from ._bijections import DEFAULT_TUNED, TUNED, GainSpace
-from ._objective import Scenarios, Weights, calibrate, make_objective, make_scenarios, minibatch
+from ._objective import Scenarios, Weights, calibrate, make_objective, make_scenarios, minibatch, problem_scenarios
 from ._tuner import Tuner, default_optimizer
 
 CHECKPOINT = "checkpoint.npz"
+#: Index of the first held-out scenario of a problem's draws (training uses 0 … pool − 1).
+HELDOUT_START = 2**31
 #: Files a run writes in its output folder.
-OUTPUT_FILES = (CHECKPOINT, "history.json", "history.csv", "loss.png", "gains.png", "result.json")
+OUTPUT_FILES = (CHECKPOINT, "history.json", "history.csv", "loss.png", "gains.png", "result.json", "heldout.parquet")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,8 +83,18 @@ class TuneConfig:
     outlier_factor: float = 10.0
     grad_floor: float = 1e-3
     divergence_bound: float = 1e3
+    #: A resolved problem (`afx.Problem.to_dict`): its system and ``[scenario.*]`` draws replace the
+    #: Case-2 loop and the spreads above (training: scenarios 0 … P − 1 of ``seed``; held-out: from
+    #: index `HELDOUT_START`, disjoint keys); None: the Case-2 set-up.
+    problem: dict | None = None
 
     def __post_init__(self):
+        if self.problem is not None:
+            p = afx.Problem.from_dict(self.problem, where="problem")
+            if p.n != self.links:
+                raise ValueError(f"links = {self.links} but the problem has {p.n} joints")
+            afx.check_sampling(p.system().actuation, self.train_dt)
+            afx.check_sampling(p.system().actuation, self.heldout_dt)
         if self.controller not in TUNED:
             raise ValueError(f"--controller must be one of {', '.join(TUNED)}, got {self.controller!r}")
         unknown = [g for g in self.gains if g not in TUNED[self.controller]]
@@ -131,9 +143,16 @@ class Setup:
 
     def __init__(self, cfg: TuneConfig):
         self.cfg = cfg
-        controller = afx.make_controller(cfg.controller)
-        n = cfg.links  # Case-2 fault (on joint 2); t_f set per scenario
-        self.system = afx.arm_system(n, controller)
+        n = cfg.links
+        problem = None if cfg.problem is None else afx.Problem.from_dict(cfg.problem)
+        if problem is None:  # Case-2 fault (on joint 2); t_f set per scenario
+            controller = afx.make_controller(cfg.controller)
+            self.system = afx.arm_system(n, controller)
+        else:
+            controller = afx.set_gains(afx.make_controller(cfg.controller), **{
+                k: v for k, v in problem.controller["gains"].items() if k in afx.gain_names(afx.make_controller(
+                    cfg.controller))})
+            self.system = eqx.tree_at(lambda s: s.controller, problem.system(), controller)
         names = tuple(cfg.gains) or DEFAULT_TUNED[cfg.controller]
         self.initial_gains = {k: v for k, v in afx.gains(controller).items() if k in names}
         self.space = GainSpace.from_gains(self.initial_gains, names)
@@ -141,8 +160,13 @@ class Setup:
         self.key = jax.random.PRNGKey(cfg.seed)
         spread = dict(q0=afx.nlink_q0(n), q0_spread=cfg.q0_spread, dq0_spread=cfg.dq0_spread,
                       t_f_range=(cfg.t_f_min, cfg.t_f_max))
-        pool = make_scenarios(jax.random.fold_in(self.key, 0), cfg.pool or cfg.batch, **spread)
-        heldout = make_scenarios(jax.random.fold_in(self.key, 1), cfg.heldout_batch, **spread)
+        if problem is None:
+            pool = make_scenarios(jax.random.fold_in(self.key, 0), cfg.pool or cfg.batch, **spread)
+            heldout = make_scenarios(jax.random.fold_in(self.key, 1), cfg.heldout_batch, **spread)
+        else:
+            draw = lambda size, start: problem_scenarios(problem.scenarios(), size, cfg.seed, controller,  # noqa: E731
+                                                         self.system, start=start)
+            pool, heldout = draw(cfg.pool or cfg.batch, 0), draw(cfg.heldout_batch, HELDOUT_START)
         train_opts = afx.SimOptions(t1=cfg.train_t1, dt=cfg.train_dt, divergence_bound=cfg.divergence_bound)
         self.objective = make_objective(self.system, self.space, train_opts, cfg.weights, cfg.outlier_factor,
                                         grad_floor=cfg.grad_floor)
@@ -285,8 +309,8 @@ def train(setup: Setup, out_dir, *, checkpoint=None, progress=True):
     return params, history
 
 
-def _summary(objective, params, batch):
-    m, status = _metrics(objective, params, batch)
+def _summary(objective, params, batch, evaluated=None):
+    m, status = _metrics(objective, params, batch) if evaluated is None else evaluated
     ok = np.asarray(status) == 0
     mean = lambda x: float(np.mean(np.asarray(x)[ok])) if ok.any() else float("nan")  # noqa: E731
     return dict(
@@ -392,8 +416,14 @@ def tune(cfg: TuneConfig, out_dir, *, resume=False, progress=True, evaluate=True
             print(f"held-out evaluation ({cfg.heldout_batch} scenarios, exact law, "
                   f"T = {cfg.heldout_t1:g} s, dt = {cfg.heldout_dt:g} s)...", file=sys.stderr)
         ho, ho_batch = setup.heldout()
-        result["heldout"] = {name: _summary(ho, p, ho_batch)
-                             for name, p in (("initial", setup.x0), ("tuned", x), ("derivative_free", x_df))}
+        sets = dict(initial=setup.x0, tuned=x, derivative_free=x_df)
+        evaluated = {name: jax.tree_util.tree_map(np.asarray, _metrics(ho, p, ho_batch)) for name, p in sets.items()}
+        result["heldout"] = {name: _summary(ho, p, ho_batch, evaluated[name]) for name, p in sets.items()}
+        inputs = {"q0": np.asarray(ho_batch.q0), "dq0": np.asarray(ho_batch.dq0), "fault_time": np.asarray(ho_batch.t_f)}
+        afx.write_parquet(afx.scenario_table(inputs, {k: v[0] for k, v in evaluated.items()},
+                                             {k: v[1] for k, v in evaluated.items()},
+                                             {"run_id": afx.identity_hash(cfg.to_json())}),
+                          os.path.join(out_dir, "heldout.parquet"))
     plot_loss(history, os.path.join(out_dir, "loss.png"), batch=cfg.batch, df_history=df_history,
               final_exact=result["train_loss"][1])
     plot_gains(history, result["tuned_gains"], setup.initial_gains, os.path.join(out_dir, "gains.png"))

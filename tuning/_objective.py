@@ -46,13 +46,16 @@ TERMS = ("rms", "energy", "peak_torque", "chattering")
 
 
 class Scenarios(NamedTuple):
-    """A batch of B scenarios: initial states (B, n), rad and rad/s, fault times t_f (B,), s, and
-    ``ref`` (B, 4), each member's raw terms (`TERMS`) at the starting gains (ones until `calibrate`)."""
+    """A batch of B scenarios: initial states (B, n), rad and rad/s, fault times t_f (B,), s,
+    ``ref`` (B, 4), each member's raw terms (`TERMS`) at the starting gains (ones until `calibrate`),
+    and optionally ``system``, each member's own closed loop (a `ClosedLoop` with a leading batch
+    axis, from `afx.scenario_systems`; None: the objective's base system with t_f replaced)."""
 
     q0: jnp.ndarray
     dq0: jnp.ndarray
     t_f: jnp.ndarray
     ref: jnp.ndarray
+    system: afx.ClosedLoop | None = None
 
     def take(self, idx) -> "Scenarios":
         """The members ``idx`` (an index array)."""
@@ -72,6 +75,15 @@ def make_scenarios(key, batch: int, *, q0=afx.PAPER_Q0, q0_spread: float = 0.25,
     dq = dq0_spread * jax.random.uniform(k2, (batch, n), dtype, -1, 1)
     t_f = jax.random.uniform(k3, (batch,), dtype, t_f_range[0], t_f_range[1])
     return Scenarios(q, dq, t_f, jnp.ones((batch, len(TERMS)), dtype))
+
+
+def problem_scenarios(config, batch: int, seed: int, controller, base, *, start: int = 0) -> Scenarios:
+    """Scenarios start … start + B − 1 of ``seed`` drawn from a `ScenarioConfig` (`afx.sample_inputs`),
+    each with its own closed loop built on ``base`` (`afx.scenario_systems`): the pipeline of
+    `afx.run_montecarlo`, so any sampled parameter (masses, faults, actuation) trains and evaluates."""
+    inputs = afx.sample_inputs(config, batch, seed, start=start)
+    system, q0, dq0 = afx.scenario_systems(inputs, controller, base)
+    return Scenarios(q0, dq0, system.fault.t_f, jnp.ones((batch, len(TERMS)), q0.dtype), system)
 
 
 def minibatch(pool: Scenarios, key, size: int) -> Scenarios:
@@ -168,13 +180,14 @@ class Objective(eqx.Module):
     max_member_grad: float = eqx.field(static=True, default=float("inf"))
     grad_floor: float = eqx.field(static=True, default=0.0)
 
-    def _member(self, params, q0, dq0, t_f, phi):
+    def _member(self, params, q0, dq0, t_f, system, phi):
         gains = self.space.to_gains(params)
-        return _terms_and_status(gains, self.system, q0, dq0, t_f, phi, self.opts, self.grad_floor)
+        system = self.system if system is None else system
+        return _terms_and_status(gains, system, q0, dq0, t_f, phi, self.opts, self.grad_floor)
 
     def terms(self, params, batch: Scenarios, phi=0.0):
         """Raw terms (B, 4) in the order of `TERMS`, and status (B,), of every member."""
-        return jax.vmap(lambda *m: self._member(params, *m, phi))(batch.q0, batch.dq0, batch.t_f)
+        return jax.vmap(lambda *m: self._member(params, *m, phi))(batch.q0, batch.dq0, batch.t_f, batch.system)
 
     def __call__(self, params, batch: Scenarios, phi=0.0):
         """J and aux = {terms: (Σ r̄ / Σ r̄⁰ over ok members, X_E, X_U, X_C), fail_fraction}."""
@@ -195,12 +208,12 @@ class Objective(eqx.Module):
         ∂Π/∂e ∝ |e|^{η1−2}. aux gains ``grad_kept`` (n_kept / n_ok).
         """
 
-        def one(q0, dq0, t_f):
-            f = lambda p: self._member(p, q0, dq0, t_f, phi)  # noqa: E731
+        def one(q0, dq0, t_f, system):
+            f = lambda p: self._member(p, q0, dq0, t_f, system, phi)  # noqa: E731
             raw, vjp_fn, status = jax.vjp(f, params, has_aux=True)
             return raw, status, vjp_fn
 
-        raw, status, vjps = jax.vmap(one)(batch.q0, batch.dq0, batch.t_f)
+        raw, status, vjps = jax.vmap(one)(batch.q0, batch.dq0, batch.t_f, batch.system)
         (loss, aux), ct = jax.value_and_grad(_aggregate, has_aux=True)(raw, status, batch.ref, self.weights)
         per = jax.vmap(lambda v, c: v(c)[0])(vjps, ct)  # {name: (B,)}
         stacked = jnp.stack(jax.tree_util.tree_leaves(per), axis=-1)  # (B, P)
@@ -220,8 +233,10 @@ class Objective(eqx.Module):
     def metrics(self, params, batch: Scenarios, phi=0.0):
         """Full `afx.Metrics` (leading axis B) and status of every member."""
         gains = self.space.to_gains(params)
-        one = lambda q0, dq0, t_f: member_metrics(gains, self.system, q0, dq0, t_f, phi, self.opts)  # noqa: E731
-        return jax.vmap(one)(batch.q0, batch.dq0, batch.t_f)
+        def one(q0, dq0, t_f, system):
+            return member_metrics(gains, self.system if system is None else system, q0, dq0, t_f, phi, self.opts)
+
+        return jax.vmap(one)(batch.q0, batch.dq0, batch.t_f, batch.system)
 
 
 def make_objective(system, space: GainSpace, opts: afx.SimOptions, weights: Weights = Weights(),

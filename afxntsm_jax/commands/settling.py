@@ -8,7 +8,12 @@ assumption1_margin.png.
 import math
 import sys
 
-from ._common import add_out_option, add_set_option, count, finite, parse_sets, positive, print_json
+import afxntsm_jax as afx
+
+from ._common import (
+    add_out_option, add_problem_options, add_set_option, count, finite, load_problem_args, parse_sets, positive,
+    print_json,
+)
 
 
 def _floats(name, text):
@@ -65,19 +70,27 @@ def add_parser(sub):
     p.add_argument("--epsilon-s", type=positive, default=1e-2, help="reaching band on |s| (default 1e-2)")
     p.add_argument("--chunk-size", type=count, default=512, help="batch members per compiled chunk (default 512)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    add_problem_options(p, case_default="paper2")
     p.set_defaults(run=run)
 
 
 def run(args):
     from experiments.settling import StudyConfig, controllers, run_study
 
+    problem = load_problem_args(args) if (args.problem or args.case or args.param) else None
     cfg = StudyConfig(
         e0_min=args.e0_min, e0_max=args.e0_max, per_decade=args.per_decade,
         fault_times=_floats("--fault-times", args.fault_times), fault_gain=args.fault_gain,
         fault_joint=args.fault_joint, t1=args.t_final, dt_bands=_bands(args.dt_bands),
         epsilon=args.epsilon, epsilon_s=args.epsilon_s, chunk_size=args.chunk_size,
+        problem=problem.to_dict() if problem else None,
     )
-    gains = parse_sets(args.gains)
+    if problem is not None:
+        for _, dt in cfg.dt_bands:
+            afx.check_sampling(problem.system().actuation, dt)
+    known = set(afx.gain_names(afx.make_controller("fxntsm")))
+    gains = {**{k: v for k, v in (problem.controller["gains"] if problem else {}).items() if k in known},
+             **parse_sets(args.gains)}
     controllers(gains)  # validates the gains before any work
     print(f"settling study: {len(cfg.magnitudes())} magnitudes x {len(cfg.directions)} directions x "
           f"{len(cfg.fault_times)} fault times per controller, horizon {cfg.t1:g} s ...", file=sys.stderr)

@@ -68,7 +68,7 @@ def problem(args):
         changes["controller.name"] = args.controller
     for flag, key in (("q0", "initial.q0"), ("dq0", "initial.dq0")):
         if getattr(args, flag) is not None:
-            changes[key] = list(getattr(args, flag))
+            changes[key] = vector(f"--{flag}", getattr(args, flag), args.links or prob.n).tolist()
     for flag in ("t_final", "dt", "solver", "adaptive", "dtype", "epsilon"):
         if getattr(args, flag) is not None:
             changes[f"run.{flag}"] = getattr(args, flag)
@@ -88,8 +88,6 @@ def problem(args):
             if key in msg and getattr(args, flag.lstrip("-").replace("-", "_")) is not None:
                 msg = msg.replace(key, flag)
         raise ValueError(msg) from None
-    if args.q0 is not None or args.dq0 is not None:  # the flags' own names in the errors
-        vector("--q0", prob.initial["q0"], prob.n), vector("--dq0", prob.initial["dq0"], prob.n)
     return prob
 
 

@@ -2,7 +2,7 @@
 
 import sys
 
-from ._common import add_out_option, count, natural, nonnegative, positive, print_json
+from ._common import add_out_option, add_problem_options, count, load_problem_args, natural, nonnegative, positive, print_json
 
 
 def add_parser(sub):
@@ -22,7 +22,8 @@ def add_parser(sub):
     p.add_argument("--seed", type=natural, default=d.seed, help=f"PRNG seed of the scenarios (default {d.seed})")
     add_out_option(p, what="output folder: checkpoint, history, plots, result")
     p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
-    p.add_argument("--controller", choices=("afxntsm", "fxntsm"), default=d.controller)
+    p.add_argument("--controller", choices=("afxntsm", "fxntsm"),
+                   help=f"controller to tune (default: the problem's, else {d.controller})")
     p.add_argument("--links", type=count, default=d.links, metavar="N",
                    help="number of links N >= 2 (default 2: the paper's closed-form arm; N > 2: the default "
                    "N-link arm of afxntsm_jax._nlink_presets)")
@@ -39,10 +40,10 @@ def add_parser(sub):
     p.add_argument("--train-dt", type=positive, default=d.train_dt, help=f"training RK4 step, s (default {d.train_dt:g})")
     p.add_argument("--heldout-batch", type=count, default=d.heldout_batch,
                    help=f"held-out scenarios (default {d.heldout_batch})")
-    p.add_argument("--heldout-t-final", type=positive, default=d.heldout_t1,
-                   help=f"held-out horizon, s (default {d.heldout_t1:g})")
-    p.add_argument("--heldout-dt", type=positive, default=d.heldout_dt,
-                   help=f"held-out RK4 step, s (default {d.heldout_dt:g})")
+    p.add_argument("--heldout-t-final", type=positive,
+                   help=f"held-out horizon, s (default: the problem's run.t_final, else {d.heldout_t1:g})")
+    p.add_argument("--heldout-dt", type=positive,
+                   help=f"held-out RK4 step, s (default: the problem's run.dt, else {d.heldout_dt:g})")
     p.add_argument("--phi0", type=nonnegative, default=d.phi0,
                    help="training: initial boundary layer φ of sign(s) (default 0 with --phi1 0: the exact law)")
     p.add_argument("--phi1", type=nonnegative, default=d.phi1,
@@ -57,18 +58,30 @@ def add_parser(sub):
     p.add_argument("--no-eval", action="store_true", help="train only: no baseline, no held-out evaluation")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    add_problem_options(p, case_default="none: the Case-2 set-up with the spreads above")
     p.set_defaults(run=run)
 
 
 def run(args):
     from tuning import TuneConfig, tune
 
+    d = TuneConfig()
+    problem = None
+    if args.problem or args.case or args.param:  # training and held-out scenarios drawn from the problem
+        problem = load_problem_args(args)
+        if args.controller is None and problem.controller["name"] not in ("afxntsm", "fxntsm"):
+            raise ValueError(f"controller.name = {problem.controller['name']!r} is not tunable: give --controller "
+                             f"afxntsm or fxntsm")
+    pick = lambda flag, key, default: (flag if flag is not None else problem.run[key] if problem  # noqa: E731
+                                       else default)
     cfg = TuneConfig(
-        controller=args.controller, gains=tuple(g.strip() for g in args.gains.split(",") if g.strip()),
-        links=args.links, steps=args.steps, batch=args.batch, pool=args.pool,
+        controller=args.controller or (problem.controller["name"] if problem else d.controller),
+        gains=tuple(g.strip() for g in args.gains.split(",") if g.strip()),
+        links=problem.n if problem else args.links, steps=args.steps, batch=args.batch, pool=args.pool,
         seed=args.seed, learning_rate=args.lr,
         phi0=args.phi0, phi1=args.phi1, train_t1=args.train_t_final, train_dt=args.train_dt,
-        heldout_batch=args.heldout_batch, heldout_t1=args.heldout_t_final, heldout_dt=args.heldout_dt,
+        heldout_batch=args.heldout_batch, heldout_t1=pick(args.heldout_t_final, "t_final", d.heldout_t1),
+        heldout_dt=pick(args.heldout_dt, "dt", d.heldout_dt), problem=problem.to_dict() if problem else None,
         checkpoint_every=args.checkpoint_every, grad_floor=args.grad_floor,
         weights=TuneConfig().weights._replace(energy_budget=args.energy_budget),
     )

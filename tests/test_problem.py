@@ -1,0 +1,148 @@
+"""Problem files (SPEC §10): the shipped paper files, the resolved echo, overrides, bad files."""
+
+import json
+import os
+
+import jax
+import numpy as np
+import pytest
+
+import afxntsm_jax as afx
+from conftest import assert_allclose, run_cli
+
+EXAMPLES = os.path.join(os.path.dirname(__file__), "..", "examples")
+SHORT = afx.SimOptions(t1=2.5)
+
+
+@pytest.mark.parametrize("case", [1, 2])
+def test_shipped_paper_files_are_the_paper_loops(case):
+    """examples/paperK.toml builds the loop of `afx.paper_system(K)`: equal trees, and the same
+    trajectory over 2.5 s (through the fault at 2 s) to 1e-12 (in fact bitwise)."""
+    prob = afx.load_problem(os.path.join(EXAMPLES, f"paper{case}.toml"))
+    system, (q0, dq0) = prob.system(), prob.initial_state()
+    legacy = afx.paper_system(case)
+    assert jax.tree_util.tree_structure(system) == jax.tree_util.tree_structure(legacy)
+    for a, b in zip(jax.tree_util.tree_leaves(system), jax.tree_util.tree_leaves(legacy)):
+        assert_allclose(a, b, rtol=0, atol=0)
+    assert prob.options() == afx.SimOptions()
+    new = afx.simulate(system, q0, dq0, SHORT).trajectory
+    old = afx.simulate(legacy, np.array(afx.PAPER_Q0), np.array(afx.PAPER_DQ0), SHORT).trajectory
+    for a, b in zip(jax.tree_util.tree_leaves(new), jax.tree_util.tree_leaves(old)):
+        assert_allclose(a, b, rtol=1e-12, atol=0)
+
+
+def test_resolved_echo_round_trips(tmp_path):
+    """to_dict fills every default; the JSON echo loads back to the same problem."""
+    prob = afx.load_problem(os.path.join(EXAMPLES, "realistic_2dof.toml"))
+    d = prob.to_dict()
+    assert set(d) == set(afx.PROBLEM_SCHEMA) | {"scenario"}
+    for section, keys in afx.PROBLEM_SCHEMA.items():
+        if section != "fault":
+            assert set(keys) <= set(d[section]), section
+    assert d["actuation"]["torque_limit"] == [300.0, 100.0] and d["fault"][0]["zeta"] == "inf"
+    path = tmp_path / "echo.json"
+    path.write_text(json.dumps({"problem": d}))
+    again = afx.load_problem(path)
+    assert again.to_dict() == d
+
+
+def test_replace_follows_the_number_of_joints():
+    prob = afx.paper_problem("paper2").replace({"actuation.torque_limit": 200.0})
+    three = prob.replace({"robot.model": "planar", "robot.links": 3})
+    assert three.n == 3 and three.initial["q0"] == list(afx.nlink_q0(3))
+    assert three.actuation["torque_limit"] == [200.0] * 3  # a common value follows n
+    assert three.system().n == 3
+    with pytest.raises(ValueError, match="unknown key run.bogus"):
+        prob.replace({"run.bogus": 1})
+
+
+def test_scenarios_default_to_the_problems_values():
+    prob = afx.load_problem(os.path.join(EXAMPLES, "realistic_2dof.toml"))
+    inputs = afx.sample_inputs(prob.scenarios(), 5, 0)
+    assert np.all(inputs["torque_limit"] == [300.0, 100.0]) and np.all(inputs["sample_period"] == 1e-3)
+    assert np.all(inputs["fault_joint"] == 2) and np.all(inputs["fault_gain"] == 0.7)
+    assert np.all((inputs["fault_time"] >= 1) & (inputs["fault_time"] <= 3))  # [scenario.fault_time]
+    system, q0, dq0 = afx.scenario_systems(inputs, "afxntsm", prob.system())
+    assert system.actuation.key.shape == (5, 2) and len({tuple(k) for k in np.asarray(system.actuation.key)}) == 5
+
+
+def _write(tmp_path, name, text):
+    p = tmp_path / name
+    p.write_text(text)
+    return str(p)
+
+
+BAD = [
+    ("unknown-key", "[actuation]\ntorque_limits = 3\n", ["unknown key actuation.torque_limits"]),
+    ("unknown-section", "[robots]\nmodel = 'planar'\n", ["unknown section [robots]"]),
+    ("wrong-type", "[run]\nt_final = 'ten'\n", ["run.t_final", "'ten'"]),
+    ("wrong-length", "[initial]\nq0 = [1, 2, 3]\n", ["initial.q0", "[1, 2, 3]"]),
+    ("ts-not-multiple", "[actuation]\nsample_period = 1.5e-3\n", ["actuation.sample_period = 0.0015", "run.dt"]),
+    ("limit-zero", "[actuation]\ntorque_limit = 0\n", ["actuation.torque_limit", "got 0"]),
+    ("limit-negative", "[actuation]\ntorque_limit = [10, -1]\n", ["actuation.torque_limit", "[10, -1]"]),
+    ("delay-continuous", "[actuation]\ndelay_samples = 2\n", ["delay_samples = 2"]),
+    ("waypoints-order", "[reference]\nkind = 'quintic'\ntimes = [0, 2, 1]\nwaypoints = [[1, 1], [2, 2], [3, 3]]\n",
+     ["reference.times", "increasing", "[0.0, 2.0, 1.0]"]),
+    ("waypoints-missing", "[reference]\nkind = 'quintic'\ntimes = [0, 2]\n", ["reference.waypoints is missing"]),
+    ("fault-joint", "[[fault]]\njoint = 3\ntime = 1.0\n", ["fault[0].joint", "got 3"]),
+    ("gain-unknown", "[controller]\nname = 'afxntsm'\n[controller.gains]\nbogus = 1\n",
+     ["controller.gains.bogus"]),
+    ("gain-range", "[controller.gains]\neta1 = 1.5\n", ["eta1", "1.5"]),
+    ("controller", "[controller]\nname = 'pid'\n", ["controller.name", "'pid'"]),
+    ("not-toml", "[run\n", ["not valid TOML"]),
+]
+
+
+@pytest.mark.parametrize("name, text, needles", BAD, ids=[b[0] for b in BAD])
+def test_bad_problem_file_is_one_line_exit_2(capsys, tmp_path, name, text, needles):
+    path = _write(tmp_path, f"{name}.toml", text)
+    code, out, err = run_cli(capsys, "simulate", "--problem", path)
+    lines = err.strip().splitlines()
+    assert code == 2 and out == "" and len(lines) == 1, err
+    assert path in lines[0] or name == "gain-range"
+    for needle in needles:
+        assert needle in lines[0], (needle, lines[0])
+
+
+@pytest.mark.parametrize("rows, needle", [
+    ("t,q1,q2\n0,1,1\n1,nan,1\n2,1,1\n", "finite"),
+    ("0,1,1\n2,1,1\n1,1,1\n", "strictly increasing"),
+])
+def test_bad_csv_reference_is_one_line_exit_2(capsys, tmp_path, rows, needle):
+    csv = _write(tmp_path, "ref.csv", rows)
+    path = _write(tmp_path, "p.toml", "[reference]\nkind = 'csv'\npath = 'ref.csv'\n")
+    code, out, err = run_cli(capsys, "simulate", "--problem", path)
+    assert code == 2 and out == "" and len(err.strip().splitlines()) == 1, err
+    assert csv in err and needle in err
+
+
+@pytest.mark.parametrize("argv", [["--problem", "missing.toml"],
+                                  ["--param", "reference.kind='csv'", "reference.path='missing.csv'"]])
+def test_missing_files_are_one_line_exit_2(capsys, tmp_path, argv):
+    os.chdir(tmp_path)
+    code, out, err = run_cli(capsys, "simulate", *argv)
+    assert code == 2 and out == "" and len(err.strip().splitlines()) == 1 and "missing." in err, err
+
+
+def test_problem_and_case_together_are_refused(capsys):
+    code, _, err = run_cli(capsys, "simulate", "--case", "paper1", "--problem", "x.toml")
+    assert code == 2 and "not both" in err
+
+
+def test_csv_and_quintic_references_run_through_a_problem(capsys, tmp_path):
+    """A CSV reference sampled from a sinusoid and the equivalent quintic waypoints: both run end to end
+    (status ok, 0.5 s), and the CSV's q_d passes through its samples."""
+    t = np.linspace(0, 1, 11)
+    q = np.stack([1.4 + 0.1 * np.sin(2 * np.pi * t), 1.2 + 0.1 * np.cos(2 * np.pi * t)], 1)
+    np.savetxt(tmp_path / "ref.csv", np.column_stack([t, q]), delimiter=",", header="t,q1,q2", comments="")
+    _write(tmp_path, "csv.toml", "[reference]\nkind = 'csv'\npath = 'ref.csv'\n[run]\nt_final = 0.5\n")
+    _write(tmp_path, "quintic.toml", "[reference]\nkind = 'quintic'\ntimes = [0.0, 0.25, 0.5]\n"
+           "waypoints = [[1.4, 1.3], [1.5, 1.2], [1.4, 1.1]]\n[run]\nt_final = 0.5\n")
+    for name in ("csv", "quintic"):
+        code, out, err = run_cli(capsys, "simulate", "--problem", str(tmp_path / f"{name}.toml"), "--json")
+        assert code == 0, err
+        obj = json.loads(out)
+        assert obj["status"] == "ok" and obj["problem"]["reference"]["kind"] == name
+    ref = afx.load_problem(tmp_path / "csv.toml").reference_object()
+    got = np.array([ref.q_d(np.float64(ti)) for ti in t[:6]])
+    assert_allclose(got, q[:6], rtol=0, atol=1e-12)
