@@ -18,6 +18,7 @@ COMMANDS = {
     "bounds": "bounds",
     "settling": "settling",
     "tune": "tune",
+    "study": "study",
 }
 
 

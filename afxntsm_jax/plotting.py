@@ -69,3 +69,43 @@ def plot_trajectory(sol, path, *, title="", t_f=None):
     fig.suptitle(title)
     fig.tight_layout()
     save_figure(fig, path)
+
+
+def heatmaps(grids, titles, xlabels, ylabels, path, *, log=False, fmt="{:.3g}", vmin=None, vmax=None,
+             cmap="viridis", suptitle="", xlabel="", ylabel=""):
+    """A rows × columns figure of annotated heat maps, one colour scale for all: ``grids[r][c]`` is a
+    2-D array (NaN: blank, marked "—"), ``titles[r][c]`` its title; ``log`` a logarithmic scale."""
+    from matplotlib.colors import LogNorm, Normalize
+
+    plt = pyplot()
+    rows, cols = len(grids), max(len(g) for g in grids)
+    values = np.concatenate([np.ravel(g) for row in grids for g in row])
+    finite = values[np.isfinite(values) & ((values > 0) if log else True)]
+    lo = vmin if vmin is not None else (finite.min() if finite.size else 1.0)
+    hi = vmax if vmax is not None else (finite.max() if finite.size else 10.0)
+    norm = LogNorm(lo, max(hi, lo * 1.001)) if log else Normalize(lo, hi if hi > lo else lo + 1)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols + 1.5, 2.9 * rows + 0.8), squeeze=False,
+                             layout="constrained")
+    for r in range(rows):
+        for c in range(cols):
+            ax = axes[r, c]
+            if c >= len(grids[r]):
+                ax.axis("off")
+                continue
+            z = np.asarray(grids[r][c], float)
+            shown = np.where(np.isfinite(z) & ((z > 0) if log else True), z, np.nan)
+            im = ax.imshow(shown, norm=norm, cmap=cmap, aspect="auto")
+            for (i, j), v in np.ndenumerate(z):
+                dark = np.isfinite(shown[i, j]) and np.dot(im.cmap(norm(shown[i, j]))[:3], (0.299, 0.587, 0.114)) < 0.5
+                ax.text(j, i, "—" if not np.isfinite(v) else fmt.format(v), ha="center", va="center", fontsize=8,
+                        color="white" if dark else "black")
+            ax.set_xticks(range(z.shape[1]), xlabels, fontsize=8)
+            ax.set_yticks(range(z.shape[0]), ylabels, fontsize=8)
+            ax.set_title(titles[r][c], fontsize=9)
+            if r == rows - 1:
+                ax.set_xlabel(xlabel)
+            if c == 0:
+                ax.set_ylabel(ylabel)
+    fig.colorbar(im, ax=axes, shrink=0.8)
+    fig.suptitle(suptitle, fontsize=10)
+    save_figure(fig, path, dpi=120)

@@ -37,7 +37,7 @@ def test_rejects_inadmissible_gains(gain, value):
 def test_cli_set_builds_afontsm():
     args = build_parser().parse_args(["simulate", "--controller", "afontsm", "--set", "k1=7.5",
                                       "--set", "alpha=0.6"])
-    system = simulate_cmd.build(simulate_cmd.scenario(args), {"k1": 7.5, "alpha": 0.6})
+    system = simulate_cmd.problem(args).system()
     assert isinstance(system.controller, afx.AFONTSM)
     assert float(system.controller.k1) == 7.5 and float(system.controller.alpha) == 0.6
 
