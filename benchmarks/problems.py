@@ -75,7 +75,7 @@ def main(argv=None):
         t = time.perf_counter()
         results[name] = f()
         print(f"{name}: first call {time.perf_counter() - t:.1f} s", file=sys.stderr)
-    same = all(np.array_equal(a, b) for a, b in zip(results["direct"].metrics, results["problem"].metrics))
+    same = all(np.array_equal(a, b, equal_nan=True) for a, b in zip(results["direct"].metrics, results["problem"].metrics))
     best = dict.fromkeys(calls, np.inf)
     for _ in range(5):
         for name, f in calls.items():
