@@ -11,8 +11,9 @@ pass through `saturate`) and batchable as a scenario parameter.
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from ._checks import array_field, check
+from ._checks import array_field, check, is_concrete
 
 
 def _joint_array(name, value, n):
@@ -135,15 +136,16 @@ def noise_key(seed: int):
     return jnp.asarray([0, seed], jnp.uint32)
 
 
-def check_sampling(actuation: Actuation | None, dt: float, *, adaptive: bool = False):
-    """Host-side: T_s a whole number (≥ 1) of steps dt; sampling and noise need fixed steps."""
-    if actuation is None:
+def check_sampling(actuation: Actuation | None, dt: float, *, adaptive: bool = False, dt_name: str = "dt"):
+    """Host-side: T_s a whole number (≥ 1) of steps dt (every member of a batch); sampling and noise
+    need fixed steps. Errors name ``dt`` as ``dt_name``."""
+    if actuation is None or not is_concrete(actuation.sample_period):
         return
     if adaptive and (actuation.sampled or actuation.noisy):
         raise ValueError("actuation.sample_period and noise need fixed steps (adaptive = false)")
     if actuation.sampled:
-        def whole(v):
-            m = jnp.round(v / dt)
-            return (m >= 1) & (jnp.abs(m * dt - v) <= 1e-9 * v)
-
-        check("actuation.sample_period", actuation.sample_period, whole, f"a whole multiple of dt = {dt:g}")
+        ts = np.ravel(np.asarray(actuation.sample_period, float))
+        m = np.round(ts / dt)
+        bad = ts[(m < 1) | (np.abs(m * dt - ts) > 1e-9 * ts)]
+        if bad.size:
+            raise ValueError(f"actuation.sample_period = {bad[0]:g} must be a whole multiple of {dt_name} = {dt:g}")

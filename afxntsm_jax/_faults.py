@@ -11,7 +11,7 @@ class ActuatorFault(eqx.Module):
 
     All fields are arrays, so they batch under vmap:
 
-    - ``t_f``: fault time, s (``inf`` = no fault);
+    - ``t_f``: fault time, s (``inf`` = no fault), or one per joint ((n,), several faults);
     - ``zeta``: (n,) development rates ζ_i, 1/s; ``inf`` = abrupt (step);
     - ``gain``: (n,) actuator gain fault, added torque per unit of u_i
       (paper Case 2: (0, 0.7); negative = loss of effectiveness);

@@ -3,6 +3,7 @@
 import dataclasses
 
 import jax.numpy as jnp
+import numpy as np
 
 from ._closed_loop import ClosedLoop
 from ._controllers import CTC, DEFAULT_XI, NTSM, AFxNTSM, FxNTSM
@@ -16,6 +17,10 @@ PAPER_GAINS = dict(theta1=6.0, theta2=1.0, eta1=0.8, eta2=1.5,
                    gamma1=50.0, gamma2=50.0, gamma10=0.65, gamma20=1.5)
 #: Adaptation gains of §6.2 (eq. 32).
 PAPER_LAMBDA = dict(lambda1=20.0, lambda2=20.0, lambda3=20.0)
+#: Gains that may take one value per joint (the surface and reaching-law gains; the adaptation gains
+#: λ and bounds Ξ are shared, since Ξ̂ are three scalars, eq. 32).
+PER_JOINT_GAINS = ("theta1", "theta2", "eta1", "eta2", "gamma1", "gamma2", "gamma10", "gamma20",
+                   "k1", "beta", "k_s", "Kp", "Kd")
 #: Initial state of §6.
 PAPER_Q0 = (1.0, 1.5)
 PAPER_DQ0 = (0.0, 0.0)
@@ -41,8 +46,9 @@ def gain_names(controller) -> list[str]:
 
 
 def gains(controller) -> dict:
-    """{name: float} of every gain of ``controller``."""
-    return {k: float(getattr(controller, k)) for k in gain_names(controller)}
+    """{name: float, or a list for a per-joint gain} of every gain of ``controller``."""
+    return {k: float(v) if np.ndim(v) == 0 else np.asarray(v).tolist()
+            for k, v in ((k, getattr(controller, k)) for k in gain_names(controller))}
 
 
 def make_controller(name: str, **overrides):
@@ -55,14 +61,16 @@ def make_controller(name: str, **overrides):
 
 
 def set_gains(controller, **overrides):
-    """A copy of ``controller`` with gains replaced; rebuilt, so admissibility is re-checked."""
+    """A copy of ``controller`` with gains replaced (a number, or one value per joint for the gains of
+    `PER_JOINT_GAINS`); rebuilt, so admissibility is re-checked."""
     known = gain_names(controller)
     for k in overrides:
         if k not in known:
             raise ValueError(
                 f"unknown gain {k!r} for {type(controller).__name__}; known: {', '.join(known)}"
             )
-    return dataclasses.replace(controller, **{k: float(v) for k, v in overrides.items()})
+    return dataclasses.replace(controller, **{k: jnp.asarray(v, float) if np.ndim(v) else float(v)
+                                              for k, v in overrides.items()})
 
 
 def paper_system(case: int = 2, controller=None, *, fault=None, paper_literal: bool = False) -> ClosedLoop:

@@ -32,17 +32,16 @@ import math
 import os
 from typing import Any, Callable, NamedTuple
 
-import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ._actuation import Actuation, actuation
+from ._actuation import Actuation, actuation, check_sampling
 from ._closed_loop import ClosedLoop
 from ._faults import ActuatorFault
 from ._nlink import default_links, nlink_plant
 from ._nlink_presets import nlink_dq0, nlink_q0, nlink_reference
 from ._plant import TwoLinkArm
-from ._presets import gain_names, make_controller, set_gains
+from ._presets import PER_JOINT_GAINS, gain_names, make_controller, set_gains
 from ._reference import Disturbance
 from ._simulate import SimOptions, _SOLVERS
 
@@ -211,10 +210,12 @@ def _read(where, key, spec: Key, value, n):
             raise _fail(where, name, "a table of NAME = number", value)
         out = {}
         for k, v in value.items():
-            x = _number(v)
-            if x is None or not math.isfinite(x):
-                raise _fail(where, f"{name}.{k}", "a finite number", v)
-            out[k] = x
+            per_joint = k in PER_JOINT_GAINS and isinstance(v, list)
+            xs = [_number(x) for x in (v if per_joint else [v])]
+            if any(x is None or not math.isfinite(x) for x in xs) or (per_joint and len(xs) != n):
+                raise _fail(where, f"{name}.{k}", f"a finite number or {n} (one per joint)" if k in PER_JOINT_GAINS
+                            else "a finite number (shared by the joints)", v)
+            out[k] = xs if per_joint else xs[0]
         value = out
     if spec.ok is not None and kind not in ("string", "boolean", "gains"):
         arr = np.asarray(value, float)
@@ -327,20 +328,9 @@ class Problem:
 
     def _check(self, where):
         """Cross-key checks and a trial build (every value reaches the constructors that check it)."""
-        run, act = self.run, self.actuation
         try:
             opts = self.options()
-            ts = act["sample_period"]
-            if ts > 0:
-                m = round(ts / run["dt"])
-                if m < 1 or abs(m * run["dt"] - ts) > 1e-9 * ts:
-                    raise ValueError(f"actuation.sample_period = {ts:g} must be a whole multiple of run.dt = "
-                                     f"{run['dt']:g}")
-                if opts.adaptive:
-                    raise ValueError("actuation.sample_period needs fixed steps (run.adaptive = false)")
-            elif act["delay_samples"]:
-                raise ValueError(f"actuation.delay_samples = {act['delay_samples']} needs a sample_period > 0")
-            self.system()
+            check_sampling(self.system().actuation, opts.dt, adaptive=opts.adaptive, dt_name="run.dt")
             self.scenarios()
         except ValueError as err:
             raise ValueError(f"{where}{err}") from None
@@ -443,18 +433,14 @@ class Problem:
     def actuation_object(self) -> Actuation | None:
         """The `Actuation`, or None when every key has its default (the ideal loop)."""
         a = self.actuation
-        defaults = {k: (s.default if not callable(s.default) else None) for k, s in SCHEMA["actuation"].items()}
-        n = self.n
-        flat = {k: (v if not isinstance(v, list) or len(set(v)) > 1 else v[0]) for k, v in a.items()}
-        if all(flat[k] == defaults[k] for k in ("torque_limit", "sample_period", "noise_q", "noise_dq", "viscous",
-                                                 "coulomb")):
+        defaults = _section("", "actuation", {}, SCHEMA["actuation"], self.n)
+        effects = ("torque_limit", "sample_period", "delay_samples", "noise_q", "noise_dq", "viscous", "coulomb")
+        if all(a[k] == defaults[k] for k in effects):
             return None
-        noisy = any(x > 0 for x in a["noise_q"] + a["noise_dq"])
         return actuation(
-            n, torque_limit=a["torque_limit"], viscous=a["viscous"], coulomb=a["coulomb"],
+            self.n, torque_limit=a["torque_limit"], viscous=a["viscous"], coulomb=a["coulomb"],
             coulomb_velocity=a["coulomb_velocity"], sample_period=a["sample_period"] or None,
-            delay_samples=a["delay_samples"], noise_q=a["noise_q"] if noisy else None,
-            noise_dq=a["noise_dq"] if noisy else None, seed=a["noise_seed"])
+            delay_samples=a["delay_samples"], noise_q=a["noise_q"], noise_dq=a["noise_dq"], seed=a["noise_seed"])
 
     def system(self) -> ClosedLoop:
         """The closed loop of the problem (true plant, nominal model, controller, fault, T_d, q_d, actuation)."""

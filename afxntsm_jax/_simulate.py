@@ -178,7 +178,7 @@ def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, den
     N, dt, se, dt_out = opts.n_outputs, opts.dt, opts.save_every, opts.dt_out
     y0 = system.initial_state(q0, dq0)
     y0 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), y0)
-    t_f = system.fault.t_f
+    t_f = jnp.min(system.fault.t_f)  # post-fault metrics from the first fault (t_f may be per joint)
     m0 = _metrics.init(system.n, dtype)
     step_t = lambda i: jnp.asarray(i * dt, dtype)  # noqa: E731  (time of step i)
     grid_t = lambda k: step_t(k * se)  # noqa: E731  (time of output k)
@@ -241,7 +241,7 @@ def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, den
         term = diffrax.ODETerm(system.vector_field)
         ts = grid_t(jnp.arange(N + 1))
         controller = diffrax.ClipStepSizeController(
-            diffrax.PIDController(rtol=opts.rtol, atol=opts.atol), jump_ts=jnp.reshape(t_f, (1,))
+            diffrax.PIDController(rtol=opts.rtol, atol=opts.atol), jump_ts=jnp.ravel(system.fault.t_f)
         )
         sol = diffrax.diffeqsolve(
             term, solver, ts[0], ts[-1], dt, y0, saveat=diffrax.SaveAt(ts=ts),

@@ -72,9 +72,10 @@ def plot_trajectory(sol, path, *, title="", t_f=None):
 
 
 def heatmaps(grids, titles, xlabels, ylabels, path, *, log=False, fmt="{:.3g}", vmin=None, vmax=None,
-             cmap="viridis", suptitle="", xlabel="", ylabel=""):
+             cmap="viridis", suptitle="", xlabel="", ylabel="", marks=None):
     """A rows × columns figure of annotated heat maps, one colour scale for all: ``grids[r][c]`` is a
-    2-D array (NaN: blank, marked "—"), ``titles[r][c]`` its title; ``log`` a logarithmic scale."""
+    2-D array (NaN: blank, marked "—", or by the string of ``marks[r][c]`` there if non-empty),
+    ``titles[r][c]`` its title; ``log`` a logarithmic scale."""
     from matplotlib.colors import LogNorm, Normalize
 
     plt = pyplot()
@@ -97,8 +98,9 @@ def heatmaps(grids, titles, xlabels, ylabels, path, *, log=False, fmt="{:.3g}", 
             im = ax.imshow(shown, norm=norm, cmap=cmap, aspect="auto")
             for (i, j), v in np.ndenumerate(z):
                 dark = np.isfinite(shown[i, j]) and np.dot(im.cmap(norm(shown[i, j]))[:3], (0.299, 0.587, 0.114)) < 0.5
-                ax.text(j, i, "—" if not np.isfinite(v) else fmt.format(v), ha="center", va="center", fontsize=8,
-                        color="white" if dark else "black")
+                mark = marks[r][c][i][j] if marks is not None else ""
+                text = mark or ("—" if not np.isfinite(v) else fmt.format(v))
+                ax.text(j, i, text, ha="center", va="center", fontsize=8, color="white" if dark else "black")
             ax.set_xticks(range(z.shape[1]), xlabels, fontsize=8)
             ax.set_yticks(range(z.shape[0]), ylabels, fontsize=8)
             ax.set_title(titles[r][c], fontsize=9)

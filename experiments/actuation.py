@@ -173,21 +173,29 @@ def plot_grid(study, cells, metrics, status, T10, files):
             out[li, ri] = f(metrics[name], i) if status[name][i] == 0 else np.nan
         return out
 
+    def failed(name, z):  # the status of runs that did not finish ("diverged", "non-finite", ...)
+        out = [[""] * R for _ in range(L)]
+        for i in np.flatnonzero((cells["noise_q"] == z) & (status[name] != 0)):
+            li, ri = study.limits.index(cells["torque_limit"][i]), study.rates.index(cells["rate"][i])
+            out[li][ri] = afx.STATUS[int(status[name][i])]
+        return out
+
+    marks = [[failed(n, z) for z in noise] for n in names]
     titles = [[f"{n}, noise {z:g} rad" for z in noise] for n in names]
     rms = [[1e3 * grid(n, z, lambda m, i: float(np.mean(m.rms[i]))) for z in noise] for n in names]
-    heatmaps(rms, titles, xlabels, ylabels, files["tracking"], log=True, fmt="{:.3g}",
-             suptitle=f"Tracking RMS of e (mean over joints, mrad), {study.t_final:g} s, Case-2 fault",
+    heatmaps(rms, titles, xlabels, ylabels, files["tracking"], log=True, fmt="{:.3g}", marks=marks,
+             suptitle=f"Tracking RMS of e (mean over joints, mrad) over {study.t_final:g} s",
              xlabel="sample rate", ylabel="torque limit")
     bound = next(v for v in list(T10.values()) + [np.nan] if v is not None)
     ratio = [[grid(n, z, lambda m, i: float(m.settling_time[i])) / bound for z in noise] for n in names]
     heatmaps(ratio, titles, xlabels, ylabels, files["settling"], log=False, fmt="{:.2f}", vmin=0, vmax=1.5,
-             cmap="RdYlGn_r", suptitle=f"Settling time / T10 = {bound:.3g} s (eq. 29, the AFxNTSM gains): max |e_i| "
-             "≤ 1e-3 rad from then to T; > 1 exceeds the bound; — never settles", xlabel="sample rate",
-             ylabel="torque limit")
+             cmap="RdYlGn_r", marks=marks, suptitle=f"Settling time / T10 (T10 = {bound:.3g} s, eq. 29)\n"
+             "settled: max |e_i| ≤ 1e-3 rad from then to T; > 1 exceeds the bound; — never settles",
+             xlabel="sample rate", ylabel="torque limit")
     chat = [[1e-3 * grid(n, z, lambda m, i: float(np.max(m.chattering[i]))) for z in noise[-1:]] for n in names]
     sat = [[1e2 * grid(n, z, lambda m, i: float(np.max(m.saturated_fraction[i]))) for z in noise[-1:]] for n in names]
     heatmaps([c + s for c, s in zip(chat, sat)],
              [[f"{n}: chattering (kN·m/s)", f"{n}: time saturated (%)"] for n in names],
-             xlabels, ylabels, files["torque"], log=True, fmt="{:.3g}",
-             suptitle=f"Held torque, noise {noise[-1]:g} rad: total variation per second and time at the limit "
-             "(max over joints)", xlabel="sample rate", ylabel="torque limit")
+             xlabels, ylabels, files["torque"], log=True, fmt="{:.3g}", marks=[m[-1:] * 2 for m in marks],
+             suptitle=f"Held torque with noise {noise[-1]:g} rad (max over joints)\ntotal variation per second, and "
+             "time at the torque limit", xlabel="sample rate", ylabel="torque limit")

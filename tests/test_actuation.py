@@ -186,7 +186,7 @@ def test_actuation_errors_name_the_key():
         afx.actuation(2, torque_limit=-1.0)
     with pytest.raises(ValueError, match=r"delay_samples = 2 needs a sample_period"):
         afx.actuation(2, delay_samples=2)
-    with pytest.raises(ValueError, match=r"a whole multiple of dt = 0.001"):
+    with pytest.raises(ValueError, match=r"actuation.sample_period = 0.0015 must be a whole multiple of dt = 0.001"):
         afx.check_sampling(afx.actuation(2, sample_period=1.5e-3), 1e-3)
     with pytest.raises(ValueError, match=r"need fixed steps"):
         afx.check_sampling(afx.actuation(2, sample_period=1e-3), 1e-3, adaptive=True)

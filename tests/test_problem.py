@@ -146,3 +146,34 @@ def test_csv_and_quintic_references_run_through_a_problem(capsys, tmp_path):
     ref = afx.load_problem(tmp_path / "csv.toml").reference_object()
     got = np.array([ref.q_d(np.float64(ti)) for ti in t[:6]])
     assert_allclose(got, q[:6], rtol=0, atol=1e-12)
+
+
+def test_per_joint_gains():
+    """[controller.gains] takes one value per joint for the surface and reaching-law gains: equal values
+    give the scalar-gain run (to 1e-12, another XLA program), unequal ones another run; λ stays shared."""
+    base = afx.paper_problem("paper2").replace({"run.t_final": 0.5})
+    runs = {}
+    for name, g in (("scalar", {}), ("equal", {"theta1": [6.0, 6.0], "gamma1": [50.0, 50.0]}),
+                    ("unequal", {"theta1": [6.0, 4.0], "gamma1": [50.0, 30.0]})):
+        p = base.replace({"controller.gains": g})
+        runs[name] = afx.simulate(p.system(), *p.initial_state(), p.options()).trajectory
+    assert afx.gains(afx.paper_problem("paper2").replace(
+        {"controller.gains": {"theta1": [6.0, 4.0]}}).system().controller)["theta1"] == [6.0, 4.0]
+    assert_allclose(runs["equal"].q, runs["scalar"].q, rtol=1e-12, atol=1e-12)
+    assert np.max(np.abs(runs["unequal"].q - runs["scalar"].q)) > 1e-3
+    with pytest.raises(ValueError, match=r"controller.gains.lambda1 must be a finite number \(shared by the joints\)"):
+        base.replace({"controller.gains": {"lambda1": [1.0, 2.0]}})
+
+
+def test_a_list_of_faults_acts_per_joint():
+    """Two [[fault]] tables: each joint's fault switches on at its own time; post-fault metrics start
+    at the first; one fault per joint."""
+    p = afx.paper_problem("paper2").replace({"run.t_final": 1.0, "fault": [
+        {"joint": 1, "time": 0.25, "bias": 2.0}, {"joint": 2, "time": 0.5, "gain": -0.3, "zeta": 20.0}]})
+    f = p.fault_object()
+    assert_allclose(f.profile(np.float64(0.3)), [1.0, 0.0], rtol=0, atol=0)
+    assert_allclose(f.profile(np.float64(0.6)), [1.0, 1 - np.exp(-20 * 0.1)], rtol=1e-12, atol=0)
+    sol = afx.simulate(p.system(), *p.initial_state(), p.options())
+    assert sol.status == "ok" and np.all(np.isfinite(sol.metrics.post_fault_peak))
+    with pytest.raises(ValueError, match="one fault per joint"):
+        p.replace({"fault": [{"joint": 2, "time": 1.0}, {"joint": 2, "time": 2.0}]})

@@ -91,6 +91,10 @@ class TuneConfig:
     def __post_init__(self):
         if self.problem is not None:
             p = afx.Problem.from_dict(self.problem, where="problem")
+            per_joint = [k for k, v in p.controller["gains"].items() if isinstance(v, list)]
+            if per_joint:
+                raise ValueError(f"controller.gains.{per_joint[0]}: tune shares each gain over the joints; give a "
+                                 f"number")
             if p.n != self.links:
                 raise ValueError(f"links = {self.links} but the problem has {p.n} joints")
             afx.check_sampling(p.system().actuation, self.train_dt)

@@ -86,6 +86,10 @@ def run(args):
         problem=problem.to_dict() if problem else None,
     )
     if problem is not None:
+        per_joint = [k for k, v in problem.controller["gains"].items() if isinstance(v, list)]
+        if per_joint:
+            raise ValueError(f"controller.gains.{per_joint[0]}: the settling study compares with the bounds of "
+                             f"one gain per surface term; give a number")
         for _, dt in cfg.dt_bands:
             afx.check_sampling(problem.system().actuation, dt)
     known = set(afx.gain_names(afx.make_controller("fxntsm")))
