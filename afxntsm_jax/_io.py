@@ -38,12 +38,17 @@ class CorruptFileError(ValueError):
         super().__init__(f"{path}: {reason}")
 
 
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)
+
+
 def atomic_write(path, write):
     """Calls ``write(f)`` on a new temporary binary file beside ``path``, fsyncs it, then renames
     it onto ``path``; the temporary file is removed if ``write`` fails."""
     folder, name = os.path.split(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{name}.", suffix=".tmp")
     try:
+        os.chmod(tmp, 0o666 & ~_UMASK)  # the mode of an ordinary new file (mkstemp's is 0600)
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
