@@ -58,6 +58,7 @@ class Key(NamedTuple):
 
 
 _INF = math.inf
+_SIM = SimOptions()
 #: A key without a default: it must be given.
 REQUIRED = object()
 _pos = (lambda v: np.all(v > 0), "> 0")
@@ -115,14 +116,14 @@ SCHEMA = {
         "coulomb": Key(0.0, "joints", "Coulomb friction F_c, N·m", *_nonneg),
         "coulomb_velocity": Key(1e-2, "joints", "v_s of F_c tanh(q̇ / v_s), rad/s", *_pos),
     },
-    "run": {
-        "t_final": Key(10.0, "number", "horizon T, s", *_pos),
-        "dt": Key(1e-3, "number", "integration step, s", *_pos),
-        "solver": Key("rk4", "string", "diffrax solver", lambda v: v in _SOLVERS, "one of " + ", ".join(_SOLVERS)),
-        "adaptive": Key(False, "boolean", "adaptive steps (PID controller)"),
+    "run": {  # the simulation defaults are `SimOptions`'s
+        "t_final": Key(_SIM.t1, "number", "horizon T, s", *_pos),
+        "dt": Key(_SIM.dt, "number", "integration step, s", *_pos),
+        "solver": Key(_SIM.solver, "string", "diffrax solver", lambda v: v in _SOLVERS, "one of " + ", ".join(_SOLVERS)),
+        "adaptive": Key(_SIM.adaptive, "boolean", "adaptive steps (PID controller)"),
         "dtype": Key("float64", "string", "float64 or float32", lambda v: v in ("float64", "float32"),
                      '"float64" or "float32"'),
-        "epsilon": Key(1e-3, "number", "settling band on max |e_i|, rad", *_pos),
+        "epsilon": Key(_SIM.epsilon, "number", "settling band on max |e_i|, rad", *_pos),
         "n": Key(64, "integer", "scenarios (sampling commands)", lambda v: v >= 1, ">= 1"),
         "seed": Key(0, "integer", "PRNG seed of the scenarios", lambda v: 0 <= v < 2**32, "in [0, 2**32)"),
         "chunk_size": Key(1024, "integer", "scenarios per chunk", lambda v: v >= 1, ">= 1"),
@@ -392,9 +393,9 @@ class Problem:
         r = self.robot
         ratio = np.asarray(r["mass_ratio"], float)
         m = np.asarray(r["m"], float) / ratio if nominal else np.asarray(r["m"], float)
-        if r["model"] == "paper2dof":
-            return TwoLinkArm(m1=m[0], m2=m[1], l1=r["l"][0], r1=r["r"][0], r2=r["r"][1], J1=r["J"][0],
-                              J2=r["J"][1], g=r["g"])
+        if r["model"] == "paper2dof":  # Python floats, as `paper_plant` passes them (the same weak types)
+            return TwoLinkArm(m1=float(m[0]), m2=float(m[1]), l1=r["l"][0], r1=r["r"][0], r2=r["r"][1],
+                              J1=r["J"][0], J2=r["J"][1], g=r["g"])
         links = {k: tuple(r[k]) for k in ("l", "r", "J")}
         return nlink_plant(self.n, nominal=False, g=r["g"], m=tuple(m.tolist()), **links)
 
