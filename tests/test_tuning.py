@@ -22,6 +22,12 @@ from conftest import assert_allclose
 EXTREME = np.array([-1e3, -750.0, -100.0, -40.0, -1.0, 0.0, 1.0, 40.0, 100.0, 750.0, 1e3])
 
 
+
+def _draw(system, batch, seed, t_f_range=(1.0, 3.0)):
+    """B Case-2 scenarios of ``seed``: the default training spreads (`tuning.case2_problem`)."""
+    cfg = tuning.TuneConfig(t_f_min=t_f_range[0], t_f_max=t_f_range[1])
+    return tuning.problem_scenarios(tuning.case2_problem(cfg).scenarios(), batch, seed, system.controller, system)
+
 def _admissible(kind, g):
     return {"positive": g > 0, "unit": (g > 0) & (g < 1), "above_one": g > 1}[kind]
 
@@ -67,7 +73,7 @@ def short_setup():
     space = GainSpace.from_gains(g0, tuning.TUNED["afxntsm"])
     opts = afx.SimOptions(t1=0.3, dt=2e-3, divergence_bound=1e3)
     obj = tuning.make_objective(system, space, opts, tuning.Weights(peak_torque=0.0, chattering=0.0))
-    raw = tuning.make_scenarios(jax.random.PRNGKey(3), 2, t_f_range=(0.1, 0.3))
+    raw = _draw(system, 2, 3, t_f_range=(0.1, 0.3))
     x0 = space.to_params(g0)
     batch = tuning.calibrate(obj, x0, raw)
     vg = eqx.filter_jit(lambda o, x, b, phi: o.value_and_grad(x, b, phi))
@@ -119,7 +125,7 @@ def _default_objective(t1, seed):
     space = GainSpace.from_gains(g0, tuning.TUNED["afxntsm"])
     obj = tuning.make_objective(system, space, afx.SimOptions(t1=t1, dt=2e-3, divergence_bound=1e3))
     x0 = space.to_params(g0)
-    return obj, x0, tuning.calibrate(obj, x0, tuning.make_scenarios(jax.random.PRNGKey(seed), 2))
+    return obj, x0, tuning.calibrate(obj, x0, _draw(system, 2, seed))
 
 
 def _check_draws(obj, x0, batch, n, seed):

@@ -12,11 +12,11 @@
 from ._baseline import BaselineResult, nelder_mead
 from ._bijections import DEFAULT_TUNED, RANGES, TUNED, AboveOne, GainSpace, Positive, UnitInterval
 from ._loop import (
-    CHECKPOINT, Setup, TuneConfig, checkpoint_to_resume, load_checkpoint, read_checkpoint, save_checkpoint, train,
+    CHECKPOINT, case2_problem, Setup, TuneConfig, checkpoint_to_resume, load_checkpoint, read_checkpoint, save_checkpoint, train,
     tune,
 )
 from ._objective import (
-    TERMS, Objective, Scenarios, Weights, calibrate, make_objective, make_scenarios, member_metrics, problem_scenarios,
+    TERMS, Objective, Scenarios, Weights, calibrate, make_objective, member_metrics, problem_scenarios,
     with_gains,
 )
 from ._tuner import Tuner, TunerState, default_optimizer

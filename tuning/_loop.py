@@ -43,7 +43,7 @@ from afxntsm_jax.plotting import pyplot, save_figure
 
 from ._baseline import nelder_mead
 from ._bijections import DEFAULT_TUNED, TUNED, GainSpace
-from ._objective import Scenarios, Weights, calibrate, make_objective, make_scenarios, minibatch, problem_scenarios
+from ._objective import Scenarios, Weights, calibrate, make_objective, minibatch, problem_scenarios
 from ._tuner import Tuner, default_optimizer
 
 CHECKPOINT = "checkpoint.npz"
@@ -83,9 +83,9 @@ class TuneConfig:
     outlier_factor: float = 10.0
     grad_floor: float = 1e-3
     divergence_bound: float = 1e3
-    #: A resolved problem (`afx.Problem.to_dict`): its system and ``[scenario.*]`` draws replace the
-    #: Case-2 loop and the spreads above (training: scenarios 0 … P − 1 of ``seed``; held-out: from
-    #: index `HELDOUT_START`, disjoint keys); None: the Case-2 set-up.
+    #: A resolved problem (`afx.Problem.to_dict`) whose system and ``[scenario.*]`` draws replace the
+    #: Case-2 problem with the spreads above (`case2_problem`). Either way training uses scenarios
+    #: 0 … P − 1 of ``seed``, the held-out set those from `HELDOUT_START` on (disjoint keys).
     problem: dict | None = None
 
     def __post_init__(self):
@@ -142,35 +142,39 @@ class TuneConfig:
         return cls(**{**d, "weights": Weights(**d["weights"]), "gains": tuple(d.get("gains", ()))})
 
 
+def case2_problem(cfg: TuneConfig) -> afx.Problem:
+    """The default training problem: Case 2 (the ``links``-joint planar arm for links > 2, its fault on
+    joint 2) with q(0) uniform in q0 ± ``q0_spread``, q̇(0) in ± ``dq0_spread`` and t_f in
+    [``t_f_min``, ``t_f_max``]."""
+    p = afx.paper_problem("paper2")
+    if cfg.links != 2:
+        p = p.replace({"robot.model": "planar", "robot.links": cfg.links})
+    q0 = np.asarray(p.initial["q0"])
+    uniform = lambda lo, hi: {"dist": "uniform", "low": np.atleast_1d(lo).tolist(),  # noqa: E731
+                              "high": np.atleast_1d(hi).tolist()}
+    return p.replace({"scenario": {"q0": uniform(q0 - cfg.q0_spread, q0 + cfg.q0_spread),
+                                   "dq0": uniform(-cfg.dq0_spread, cfg.dq0_spread),
+                                   "fault_time": {"dist": "uniform", "low": cfg.t_f_min, "high": cfg.t_f_max}}})
+
+
 class Setup:
     """The objects a run needs, rebuilt identically from a `TuneConfig`."""
 
     def __init__(self, cfg: TuneConfig):
         self.cfg = cfg
-        n = cfg.links
-        problem = None if cfg.problem is None else afx.Problem.from_dict(cfg.problem)
-        if problem is None:  # Case-2 fault (on joint 2); t_f set per scenario
-            controller = afx.make_controller(cfg.controller)
-            self.system = afx.arm_system(n, controller)
-        else:
-            controller = afx.set_gains(afx.make_controller(cfg.controller), **{
-                k: v for k, v in problem.controller["gains"].items() if k in afx.gain_names(afx.make_controller(
-                    cfg.controller))})
-            self.system = eqx.tree_at(lambda s: s.controller, problem.system(), controller)
+        problem = case2_problem(cfg) if cfg.problem is None else afx.Problem.from_dict(cfg.problem)
+        known = afx.gain_names(afx.make_controller(cfg.controller))
+        controller = afx.set_gains(afx.make_controller(cfg.controller),
+                                   **{k: v for k, v in problem.controller["gains"].items() if k in known})
+        self.system = eqx.tree_at(lambda s: s.controller, problem.system(), controller)
         names = tuple(cfg.gains) or DEFAULT_TUNED[cfg.controller]
         self.initial_gains = {k: v for k, v in afx.gains(controller).items() if k in names}
         self.space = GainSpace.from_gains(self.initial_gains, names)
         self.x0 = self.space.to_params(self.initial_gains)
         self.key = jax.random.PRNGKey(cfg.seed)
-        spread = dict(q0=afx.nlink_q0(n), q0_spread=cfg.q0_spread, dq0_spread=cfg.dq0_spread,
-                      t_f_range=(cfg.t_f_min, cfg.t_f_max))
-        if problem is None:
-            pool = make_scenarios(jax.random.fold_in(self.key, 0), cfg.pool or cfg.batch, **spread)
-            heldout = make_scenarios(jax.random.fold_in(self.key, 1), cfg.heldout_batch, **spread)
-        else:
-            draw = lambda size, start: problem_scenarios(problem.scenarios(), size, cfg.seed, controller,  # noqa: E731
-                                                         self.system, start=start)
-            pool, heldout = draw(cfg.pool or cfg.batch, 0), draw(cfg.heldout_batch, HELDOUT_START)
+        draw = lambda size, start: problem_scenarios(problem.scenarios(), size, cfg.seed, controller,  # noqa: E731
+                                                     self.system, start=start)
+        pool, heldout = draw(cfg.pool or cfg.batch, 0), draw(cfg.heldout_batch, HELDOUT_START)
         train_opts = afx.SimOptions(t1=cfg.train_t1, dt=cfg.train_dt, divergence_bound=cfg.divergence_bound)
         self.objective = make_objective(self.system, self.space, train_opts, cfg.weights, cfg.outlier_factor,
                                         grad_floor=cfg.grad_floor)

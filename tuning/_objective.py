@@ -62,25 +62,11 @@ class Scenarios(NamedTuple):
         return jax.tree_util.tree_map(lambda x: x[idx], self)
 
 
-def make_scenarios(key, batch: int, *, q0=afx.PAPER_Q0, q0_spread: float = 0.25, dq0_spread: float = 0.1,
-                   t_f_range=(1.0, 3.0), dtype=None) -> Scenarios:
-    """B scenarios drawn uniformly: q(0) ∈ q0 ± q0_spread, q̇(0) ∈ ±dq0_spread, t_f ∈ t_f_range.
-
-    Pure in ``key`` (a `jax.random` key), so a seed reproduces the batch exactly.
-    """
-    dtype = jnp.asarray(0.0).dtype if dtype is None else dtype
-    k1, k2, k3 = jax.random.split(key, 3)
-    n = len(q0)
-    q = jnp.asarray(q0, dtype) + q0_spread * jax.random.uniform(k1, (batch, n), dtype, -1, 1)
-    dq = dq0_spread * jax.random.uniform(k2, (batch, n), dtype, -1, 1)
-    t_f = jax.random.uniform(k3, (batch,), dtype, t_f_range[0], t_f_range[1])
-    return Scenarios(q, dq, t_f, jnp.ones((batch, len(TERMS)), dtype))
-
-
 def problem_scenarios(config, batch: int, seed: int, controller, base, *, start: int = 0) -> Scenarios:
     """Scenarios start … start + B − 1 of ``seed`` drawn from a `ScenarioConfig` (`afx.sample_inputs`),
-    each with its own closed loop built on ``base`` (`afx.scenario_systems`): the pipeline of
-    `afx.run_montecarlo`, so any sampled parameter (masses, faults, actuation) trains and evaluates."""
+    each with its own closed loop built on ``base`` (`afx.scenario_systems`): the sampler of
+    `afx.run_montecarlo` and of the settling study, so any sampled parameter (initial state, masses,
+    faults, actuation) trains and evaluates."""
     inputs = afx.sample_inputs(config, batch, seed, start=start)
     system, q0, dq0 = afx.scenario_systems(inputs, controller, base)
     return Scenarios(q0, dq0, system.fault.t_f, jnp.ones((batch, len(TERMS)), q0.dtype), system)
