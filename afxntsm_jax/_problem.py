@@ -7,8 +7,9 @@ and the value. `Problem.system()` builds the `ClosedLoop`, `initial_state()` q(0
 the problem's own values. Sections:
 
 - ``[robot]``: ``model`` "paper2dof" (the closed-form §6 arm) | "planar" (``links`` N, Lagrangian
-  by autodiff); per-link ``m`` (true masses, kg), ``l``, ``r`` (m), ``J`` (kg·m²); ``mass_ratio``
-  true / nominal mass; ``g``.
+  by autodiff); per-link ``m`` (true masses, kg), ``l``, ``r`` (m), ``J`` (kg·m²); the nominal model
+  the controller knows: ``mass_ratio`` true / nominal mass, ``inertia_ratio`` true / nominal J;
+  ``payload`` a point mass at the tip of each link in the true plant only (kg); ``g``.
 - ``[controller]``: ``name``; ``[controller.gains]`` NAME = number (the rest: the paper's).
 - ``[initial]``: ``q0``, ``dq0`` (rad, rad/s; one value per joint).
 - ``[reference]``: ``kind`` "exponential" (``a``, ``b``, ``c``) | "sinusoid" (``amplitude``,
@@ -80,6 +81,8 @@ SCHEMA = {
         "r": Key(_links("r"), "links", "joint-to-centre-of-mass distances, m", *_nonneg),
         "J": Key(_links("J"), "links", "link inertias about the centre of mass, kg·m²", *_nonneg),
         "mass_ratio": Key(1.25, "links", "true / nominal mass (the controller knows m / mass_ratio)", *_pos),
+        "inertia_ratio": Key(1.0, "links", "true / nominal inertia J (the controller knows J / inertia_ratio)", *_pos),
+        "payload": Key(0.0, "links", "point mass at the tip of each link in the true plant only, kg", *_nonneg),
         "g": Key(9.8, "number", "gravity, m/s²", *_nonneg),
     },
     "controller": {
@@ -390,14 +393,25 @@ class Problem:
     # -- objects -------------------------------------------------------------------------------
 
     def plant(self, *, nominal: bool = False):
-        r = self.robot
-        ratio = np.asarray(r["mass_ratio"], float)
-        m = np.asarray(r["m"], float) / ratio if nominal else np.asarray(r["m"], float)
-        if r["model"] == "paper2dof":  # Python floats, as `paper_plant` passes them (the same weak types)
-            return TwoLinkArm(m1=float(m[0]), m2=float(m[1]), l1=r["l"][0], r1=r["r"][0], r2=r["r"][1],
-                              J1=r["J"][0], J2=r["J"][1], g=r["g"])
-        links = {k: tuple(r[k]) for k in ("l", "r", "J")}
-        return nlink_plant(self.n, nominal=False, g=r["g"], m=tuple(m.tolist()), **links)
+        """The true arm (with the payloads), or the controller's nominal model (m / mass_ratio,
+        J / inertia_ratio, no payload).
+
+        A payload m_p at the tip of link i (length l_i) makes it one rigid body of mass m + m_p,
+        centre of mass r' = (m r + m_p l)/(m + m_p) and inertia J + m (r − r')² + m_p (l − r')²."""
+        rb = self.robot
+        m, l, r, J, mp = (np.asarray(rb[k], float) for k in ("m", "l", "r", "J", "payload"))
+        if nominal:
+            m, J = m / np.asarray(rb["mass_ratio"], float), J / np.asarray(rb["inertia_ratio"], float)
+        else:
+            total = m + mp
+            r_new = np.where(mp > 0, (m * r + mp * l) / np.where(mp > 0, total, 1.0), r)
+            J = np.where(mp > 0, J + m * (r - r_new) ** 2 + mp * (l - r_new) ** 2, J)
+            m, r = np.where(mp > 0, total, m), r_new
+        if rb["model"] == "paper2dof":  # Python floats, as `paper_plant` passes them (the same weak types)
+            return TwoLinkArm(m1=float(m[0]), m2=float(m[1]), l1=float(l[0]), r1=float(r[0]), r2=float(r[1]),
+                              J1=float(J[0]), J2=float(J[1]), g=rb["g"])
+        return nlink_plant(self.n, nominal=False, g=rb["g"], m=tuple(m.tolist()), l=tuple(l.tolist()),
+                           r=tuple(r.tolist()), J=tuple(J.tolist()))
 
     def controller_object(self):
         c = self.controller
@@ -466,7 +480,8 @@ class Problem:
         """The `ScenarioConfig` of ``[scenario.*]``; every parameter not sampled takes the problem's value."""
         from ._scenarios import ScenarioConfig
 
-        fixed = {"q0": self.initial["q0"], "dq0": self.initial["dq0"], "mass_ratio": self.robot["mass_ratio"],
+        true, nominal = (_masses(self.plant(nominal=k)) for k in (False, True))  # payloads included
+        fixed = {"q0": self.initial["q0"], "dq0": self.initial["dq0"], "mass_ratio": (true / nominal).tolist(),
                  "disturbance": self.disturbance["amplitude"],
                  **{k: self.actuation[k] for k in ("torque_limit", "sample_period", "noise_q", "noise_dq", "viscous",
                                                    "coulomb")}}
@@ -480,6 +495,10 @@ class Problem:
         else:
             fixed.update(fault_time=math.inf)
         return ScenarioConfig.from_dict({**fixed, **self.scenario}, self.n)
+
+
+def _masses(plant) -> np.ndarray:
+    return np.asarray([plant.m1, plant.m2] if isinstance(plant, TwoLinkArm) else plant.m, float)
 
 
 def load_problem(path) -> Problem:

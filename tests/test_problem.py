@@ -177,3 +177,26 @@ def test_a_list_of_faults_acts_per_joint():
     assert sol.status == "ok" and np.all(np.isfinite(sol.metrics.post_fault_peak))
     with pytest.raises(ValueError, match="one fault per joint"):
         p.replace({"fault": [{"joint": 2, "time": 1.0}, {"joint": 2, "time": 2.0}]})
+
+
+@pytest.mark.parametrize("model", ["paper2dof", "planar"])
+def test_payload_is_a_point_mass_at_the_link_tip(model):
+    """robot.payload = (0, 0.8) kg: the true arm's kinetic and potential energy equal the payload-free
+    arm's plus those of a 0.8 kg point at the tip of link 2 (computed here by hand), to 1e-12; the
+    nominal model knows neither payload nor true inertia (J / inertia_ratio)."""
+    base = afx.paper_problem("paper2").replace({"robot.model": model})
+    p = base.replace({"robot.payload": [0.0, 0.8], "robot.inertia_ratio": [1.0, 2.0]})
+    arm, loaded = base.plant(), p.plant()
+    rng = np.random.default_rng(0)
+    for q, dq in zip(rng.uniform(-3, 3, (5, 2)), rng.uniform(-2, 2, (5, 2))):
+        c1, c12, s1, s12 = np.cos(q[0]), np.cos(q.sum()), np.sin(q[0]), np.sin(q.sum())
+        v = np.array([-s1 * dq[0] - s12 * dq.sum(), c1 * dq[0] + c12 * dq.sum()])  # l1 = l2 = 1 m
+        t_arm, t_loaded = (0.5 * dq @ np.asarray(a.M(q)) @ dq for a in (arm, loaded))
+        assert_allclose(t_loaded, t_arm + 0.5 * 0.8 * v @ v, rtol=1e-12, atol=0)
+        assert_allclose(loaded.potential_energy(q), arm.potential_energy(q) + 0.8 * 9.8 * (s1 + s12),
+                        rtol=1e-12, atol=1e-12)
+    nominal = p.plant(nominal=True)
+    m_nom = nominal.m if model == "planar" else np.array([nominal.m1, nominal.m2])
+    assert_allclose(m_nom, np.array([0.5, 1.5]) / 1.25, rtol=1e-15, atol=0)
+    J_nom = nominal.J if model == "planar" else np.array([nominal.J1, nominal.J2])
+    assert_allclose(J_nom, [5.0, 2.5], rtol=0, atol=0)
