@@ -5,7 +5,9 @@ step dt, metrics on the step grid. Each step is the explicit Runge–Kutta step
 of a diffrax solver's Butcher tableau, written out inside a `lax.scan`, so
 metrics accumulate in the scan carry and batch runs store no dense trajectory. ``adaptive=True`` integrates with `diffrax.diffeqsolve`
 (Tsit5, PID step control, the fault time as a jump time) and evaluates the
-same metrics on the saved grid.
+same metrics on the saved grid. A system with a sample period (`Actuation`, SPEC §11)
+runs under digital control: a controller clock in the scan carry (`_sampler`) evaluates
+the law once per sample and holds its output between samples.
 """
 
 import dataclasses

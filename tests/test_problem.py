@@ -200,3 +200,24 @@ def test_payload_is_a_point_mass_at_the_link_tip(model):
     assert_allclose(m_nom, np.array([0.5, 1.5]) / 1.25, rtol=1e-15, atol=0)
     J_nom = nominal.J if model == "planar" else np.array([nominal.J1, nominal.J2])
     assert_allclose(J_nom, [5.0, 2.5], rtol=0, atol=0)
+
+
+def test_actuation_numbers_are_scenario_parameters():
+    """[scenario.torque_limit] and [scenario.noise_q] sampled on a problem without actuation: the batch
+    gets an actuation with per-member limits and noise stds (and keys); all-zero draws keep none;
+    mixing continuous and sampled members is refused."""
+    p = afx.paper_problem("paper2").replace({"scenario": {
+        "torque_limit": {"dist": "uniform", "low": 100.0, "high": 300.0},
+        "noise_q": {"dist": "uniform", "low": 0.0, "high": 1e-4}}})
+    inputs = afx.sample_inputs(p.scenarios(), 6, 0)
+    system, _, _ = afx.scenario_systems(inputs, "afxntsm", p.system())
+    act = system.actuation
+    assert_allclose(act.torque_limit, inputs["torque_limit"], rtol=0, atol=0)
+    assert_allclose(act.noise_q, inputs["noise_q"], rtol=0, atol=0)
+    assert act.sample_period is None and np.all((inputs["torque_limit"] >= 100) & (inputs["torque_limit"] <= 300))
+    plain, _, _ = afx.scenario_systems(afx.sample_inputs(afx.paper_problem("paper2").scenarios(), 3, 0), "afxntsm",
+                                       p.system())
+    assert plain.actuation is None
+    mixed = p.replace({"scenario": {"sample_period": {"dist": "choice", "values": [0.0, 1e-3]}}})
+    with pytest.raises(ValueError, match="sample_period must be > 0 in every scenario or 0"):
+        afx.sample_inputs(mixed.scenarios(), 16, 0)

@@ -2,7 +2,7 @@
 
 import afxntsm_jax as afx
 
-from ._common import add_set_option, nonnegative, parse_sets, print_json
+from ._common import add_problem_options, add_set_option, load_problem_args, nonnegative, parse_sets, print_json
 
 _CONTROLLERS = ("fxntsm", "afxntsm")
 _DEFAULT_RATIOS = (0.0, 0.5, 0.9, 0.99)
@@ -15,17 +15,32 @@ def add_parser(sub):
         "T10 = T1 + T2 (eq. 29), T20 (eq. 43, a function of the ratio Phi/V_a), and the exact "
         "least upper bounds T1_tight, T2_tight of the sliding and reaching phases (SPEC §6).",
     )
-    p.add_argument("--controller", choices=_CONTROLLERS, default="fxntsm", help="controller (default fxntsm)")
+    p.add_argument("--controller", choices=_CONTROLLERS, help="controller (default: the problem's, else fxntsm)")
     p.add_argument("--ratio", dest="ratios", metavar="PHI/V_A", type=nonnegative, action="append",
                    help="value of Phi/V_a in [0, 1) at which to report T20 (eq. 43); repeatable "
                    f"(default {', '.join(map(str, _DEFAULT_RATIOS))})")
     add_set_option(p)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    add_problem_options(p, case_default="none: the paper's gains")
     p.set_defaults(run=run)
 
 
 def run(args):
-    ctrl = afx.make_controller(args.controller, **parse_sets(args.gains))
+    name, gains = args.controller or "fxntsm", {}
+    if args.problem or args.case or args.param:  # the gains of the problem's controller
+        problem = load_problem_args(args)
+        name = args.controller or problem.controller["name"]
+        if name not in _CONTROLLERS:
+            raise ValueError(f"controller.name = {name!r} has no fixed-time bounds: give --controller "
+                             f"{' or '.join(_CONTROLLERS)}")
+        known = afx.gain_names(afx.make_controller(name))
+        gains = {k: v for k, v in problem.controller["gains"].items() if k in known}
+        per_joint = [k for k, v in gains.items() if isinstance(v, list)]
+        if per_joint:
+            raise ValueError(f"controller.gains.{per_joint[0]}: the bounds are stated for one gain per term; "
+                             f"give a number")
+    args.controller = name
+    ctrl = afx.make_controller(name, **{**gains, **parse_sets(args.gains)})
     out = {k: float(v) for k, v in afx.fixed_time_bounds(ctrl).items()}
     ratios = args.ratios if args.ratios is not None else list(_DEFAULT_RATIOS)
     out["T20"] = [{"ratio": r, "T20": float(afx.T20(ctrl, r))} for r in ratios]
