@@ -24,6 +24,7 @@ from ._io import (
     write_json, write_text,
 )
 from ._tables import scenario_table, write_parquet
+from ._urdf import load_urdf
 from ._fractional import FractionalOperator
 from ._metrics import Metrics
 from ._montecarlo import MonteCarloResult, plot_distributions, run_montecarlo, summarize
@@ -44,6 +45,7 @@ from ._scenarios import (
     sample_inputs,
     sample_scenarios, scenario_systems,
 )
+from ._rigid_body import JointLimits, RigidBodyArm
 from ._rk4 import RK4
 from ._simulate import STATUS, SimOptions, Solution, Trajectory, cast, rollout, simulate
 from ._sliding import FixedTimeSurface

@@ -33,6 +33,7 @@ import math
 import os
 from typing import Any, Callable, NamedTuple
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
@@ -44,6 +45,8 @@ from ._nlink_presets import nlink_dq0, nlink_q0, nlink_reference
 from ._plant import TwoLinkArm
 from ._presets import PER_JOINT_GAINS, gain_names, make_controller, set_gains
 from ._reference import Disturbance
+from ._rigid_body import RigidBodyArm
+from ._urdf import load_urdf
 from ._simulate import SimOptions, _SOLVERS
 
 
@@ -67,15 +70,18 @@ _nonneg = (lambda v: np.all(v >= 0), ">= 0")
 
 
 def _links(k):
-    return lambda sec, n: list(default_links(n)[k])
+    return lambda sec, n: list(default_links(max(n, 2))[k][:n])
 
 
 #: Every key of a problem file, with its default: stated once (the CLI help and the echo read it).
 SCHEMA = {
     "robot": {
-        "model": Key("paper2dof", "string", "arm: paper2dof (closed-form §6 arm) or planar (N links)",
-                     lambda v: v in ("paper2dof", "planar"), '"paper2dof" or "planar"'),
-        "links": Key(2, "integer", "number of links N", lambda v: v >= 2, ">= 2"),
+        "model": Key("paper2dof", "string", "arm: paper2dof (closed-form §6 arm), planar (N links) or urdf",
+                     lambda v: v in ("paper2dof", "planar", "urdf"), '"paper2dof", "planar" or "urdf"'),
+        "links": Key(2, "integer", "number of links N (urdf: its moving joints)", lambda v: v >= 1, ">= 1"),
+        "urdf": Key("", "string", "URDF file (model = \"urdf\"), relative to the problem file"),
+        "locked": Key(dict, "table", "URDF joints held fixed: NAME = position (rad or m)"),
+        "gravity": Key([0.0, 0.0, -9.81], "vector", "URDF gravity in the base frame, m/s²"),
         "m": Key(_links("m"), "links", "true link masses, kg", *_pos),
         "l": Key(_links("l"), "links", "link lengths, m", *_pos),
         "r": Key(_links("r"), "links", "joint-to-centre-of-mass distances, m", *_nonneg),
@@ -150,6 +156,9 @@ _REFERENCE = {
 }
 
 SECTIONS = tuple(SCHEMA) + ("scenario",)
+#: [robot] keys of a URDF arm only, and of the paper2dof/planar arms only.
+_URDF_KEYS = ("urdf", "locked", "gravity")
+_LINK_KEYS = ("m", "l", "r", "J", "g")
 
 
 def _fail(where, key, requirement, value):
@@ -206,6 +215,11 @@ def _read(where, key, spec: Key, value, n):
         if any(len(r) != n or any(x is None for x in r) for r in rows):
             raise _fail(where, name, f"a list of rows of {n} numbers", value)
         value = rows
+    elif kind == "table":
+        if not isinstance(value, dict) or any(_number(v) is None or not math.isfinite(_number(v))
+                                              for v in value.values()):
+            raise _fail(where, name, "a table of NAME = finite number", value)
+        value = {k: _number(v) for k, v in value.items()}
     elif kind == "names":
         if not (isinstance(value, list) and all(isinstance(x, str) for x in value)):
             raise _fail(where, name, "a list of controller names", value)
@@ -283,13 +297,29 @@ class Problem:
         if unknown:
             raise ValueError(f"{where}unknown section [{unknown[0]}] (known: {', '.join(SECTIONS)})")
         robot_table = table.get("robot", {})
-        shape_keys = {k: SCHEMA["robot"][k] for k in ("model", "links")}
+        shape_keys = {k: SCHEMA["robot"][k] for k in ("model", "links", "urdf", "locked", "gravity")}
         robot = _section(where, "robot", {k: v for k, v in robot_table.items() if k in shape_keys}
                          if isinstance(robot_table, dict) else robot_table, shape_keys, 0)
-        n = robot["links"]
+        if robot["model"] == "urdf":  # the number of joints is the file's
+            if not robot["urdf"]:
+                raise ValueError(f'{where}robot.urdf is missing (the URDF file of model = "urdf")')
+            robot["urdf"] = os.path.normpath(os.path.join(base_dir, robot["urdf"]))
+            arm = _load_urdf(robot)
+            if "links" in robot_table and robot_table["links"] != arm.n:
+                raise _fail(where, "robot.links", f"{arm.n} (the moving joints of {robot['urdf']})",
+                            robot_table["links"])
+            robot_table = {**robot_table, "links": arm.n, "urdf": robot["urdf"]}
+        n = robot_table.get("links", robot["links"]) if isinstance(robot_table, dict) else robot["links"]
         if robot["model"] == "paper2dof" and n != 2:
             raise ValueError(f'{where}robot.links must be 2 for model = "paper2dof", got {n} (use model = "planar")')
+        if robot["model"] == "planar" and n < 2:
+            raise _fail(where, "robot.links", '>= 2 for model = "planar"', n)
+        wrong = sorted(set(robot_table) & set(_URDF_KEYS if robot["model"] != "urdf" else _LINK_KEYS))
+        if wrong:
+            raise ValueError(f"{where}robot.{wrong[0]} does not apply to model = {robot['model']!r}")
         robot = _section(where, "robot", robot_table, SCHEMA["robot"], n)
+        if robot["model"] == "urdf" and any(x > 0 for x in robot["payload"]):
+            raise ValueError(f"{where}robot.payload is not supported for URDF arms yet (add it to the URDF)")
         controller = _section(where, "controller", table.get("controller", {}), SCHEMA["controller"], n)
         try:
             known = gain_names(make_controller(controller["name"]))
@@ -355,6 +385,8 @@ class Problem:
             return x
 
         d = {s: clean(getattr(self, s)) for s in SCHEMA if s != "fault"}
+        for k in _URDF_KEYS if self.robot["model"] != "urdf" else _LINK_KEYS:  # the other models' keys
+            del d["robot"][k]
         d["fault"] = clean(list(self.fault))
         d["scenario"] = clean(self.scenario)
         return d
@@ -379,8 +411,12 @@ class Problem:
             node[last] = value
         if d["reference"]["kind"] != self.reference["kind"]:  # the keys of the old kind go
             d["reference"] = {k: v for k, v in d["reference"].items() if k == "kind" or f"reference.{k}" in changes}
-        n = d["robot"]["links"]
-        if n != self.n:
+        model = d["robot"]["model"]
+        if model != self.robot["model"]:  # the keys of the other model go (a URDF sets its own n)
+            for k in (_LINK_KEYS if model == "urdf" else _URDF_KEYS) + (("links",) if model == "urdf" else ()):
+                if f"robot.{k}" not in changes:
+                    d["robot"].pop(k, None)
+        if d["robot"].get("links") != self.n:
             for sec in ("robot", "initial", "reference", "disturbance", "actuation"):
                 for k, v in list(d[sec].items()):
                     if isinstance(v, list) and len(v) == self.n and f"{sec}.{k}" not in changes:
@@ -399,6 +435,13 @@ class Problem:
         A payload m_p at the tip of link i (length l_i) makes it one rigid body of mass m + m_p,
         centre of mass r' = (m r + m_p l)/(m + m_p) and inertia J + m (r − r')² + m_p (l − r')²."""
         rb = self.robot
+        if rb["model"] == "urdf":  # the file's inertials; the nominal model scales mass and inertia
+            arm = _load_urdf(rb)
+            if not nominal:
+                return arm
+            mr, ir = np.asarray(rb["mass_ratio"], float), np.asarray(rb["inertia_ratio"], float)
+            return eqx.tree_at(lambda a: (a.mass, a.inertia), arm,
+                               (arm.mass / mr, arm.inertia / ir[:, None, None]))
         m, l, r, J, mp = (np.asarray(rb[k], float) for k in ("m", "l", "r", "J", "payload"))
         if nominal:
             m, J = m / np.asarray(rb["mass_ratio"], float), J / np.asarray(rb["inertia_ratio"], float)
@@ -498,7 +541,14 @@ class Problem:
 
 
 def _masses(plant) -> np.ndarray:
-    return np.asarray([plant.m1, plant.m2] if isinstance(plant, TwoLinkArm) else plant.m, float)
+    if isinstance(plant, TwoLinkArm):
+        return np.asarray([plant.m1, plant.m2], float)
+    return np.asarray(plant.mass if isinstance(plant, RigidBodyArm) else plant.m, float)
+
+
+def _load_urdf(robot: dict):
+    """The URDF arm of a resolved (or partly resolved) robot section."""
+    return load_urdf(robot["urdf"], robot["locked"], gravity=tuple(robot["gravity"]))
 
 
 def load_problem(path) -> Problem:

@@ -19,19 +19,24 @@ frame) and ``inertia[i]`` Ī_i, its 3×3 rotational inertia about the centre of 
 in body-frame axes (kg·m²). Gravity ``g`` (m/s², base frame; default (0, 0, −9.81)).
 Joint coordinates are rad (revolute) or m (prismatic); τ is N·m or N.
 
-Spatial algebra (Featherstone, *Rigid Body Dynamics Algorithms*, 2008, ch. 2), in
-body coordinates, as pairs of 3-vectors: motion m̂ = (ω, v_O) (v_O the velocity of
-the body point at the frame origin), force f̂ = (n_O, f). A spatial inertia is
-held as (m, h, I_O) with h = m c the first moment and I_O = Ī + m(|c|²1 − c cᵀ) the
-rotational inertia about the frame origin; then Î (ω, v) = (I_O ω + h × v, m v + ω × h).
-This form is linear in the inertial parameters, so composite inertias are sums.
+Spatial algebra (Featherstone, *Rigid Body Dynamics Algorithms*, 2008, ch. 2) as pairs
+of 3-vectors, all expressed in base coordinates: motion m̂ = (ω, v_O) (v_O the velocity
+of the body point passing through the base origin), force f̂ = (n_O, f). A spatial
+inertia is held as (m, h, I_O) with h = m c⁰ the first moment and I_O = Ī⁰ + m(|c⁰|²1 −
+c⁰c⁰ᵀ) the rotational inertia about the base origin (parallel axes); then
+Î (ω, v) = (I_O ω + h × v, m v + ω × h). This form is linear in the inertial
+parameters, so composite inertias are sums.
 
 Algorithms: RNEA (Featherstone Table 5.1) for inverse dynamics τ = ID(q, q̇, q̈), with
-gravity as a fictitious base acceleration a_0 = (0, −g); G(q) = ID(q, 0, 0) and
+gravity as a fictitious base acceleration a₀ = (0, −g); G(q) = ID(q, 0, 0) and
 C(q, q̇)q̇ = ID(q, q̇, 0) − G(q) (computed as one RNEA with gravity off, the same
-thing); CRBA (Table 6.2) for M(q); C(q, q̇) from the Christoffel symbols of M by
-autodiff, so Ṁ − 2C is skew-symmetric. No square root or division: every method is
-finite in value and gradient everywhere.
+thing); CRBA (Table 6.2) for M(q); q̈ by a Cholesky solve of M q̈ = τ − ID(q, q̇, 0);
+C(q, q̇) from the Christoffel symbols of M by autodiff (jacfwd), so Ṁ − 2C is
+skew-symmetric. In base coordinates the outward and inward recursions of RNEA and
+CRBA are cumulative sums over the chain (vᵢ = Σ_{j≤i} Sⱼ q̇ⱼ, …), so every step is one
+vectorised operation over the n joints and only the base-frame poses are composed
+joint by joint: the compiled graph barely grows with n. No square root or division:
+every method is finite in value and gradient everywhere.
 
 Statics vs leaves: ``joint_types`` (tuple of 'revolute'/'prismatic'), ``joint_names``,
 ``link_names`` and ``limits`` (`JointLimits`) are static (part of the tree structure);
@@ -75,7 +80,28 @@ class JointLimits(NamedTuple):
         return cls(inf, inf, (-float("inf"),) * n, inf, zero, zero)
 
 
-# --- 3-vector helpers (one body, no batch axes) ----------------------------------------
+# --- vectorised 3-vector algebra: arrays (..., 3) and (..., 3, 3) -------------------------
+
+def _cross(a, b):
+    a0, a1, a2 = jnp.unstack(a, axis=-1)
+    b0, b1, b2 = jnp.unstack(b, axis=-1)
+    return jnp.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def _dot(a, b):
+    return jnp.sum(a * b, axis=-1)
+
+
+def _mv(A, a):
+    """A a, batched (element-wise products and a sum: XLA fuses them, where a dot would be
+    its own kernel, slower to compile and no faster at 3×3)."""
+    return jnp.sum(A * a[..., None, :], axis=-1)
+
+
+def _mm(A, B):
+    """A B for batched 3×3 matrices (as `_mv`)."""
+    return jnp.sum(A[..., :, :, None] * B[..., None, :, :], axis=-2)
+
 
 def _skew(a):
     """[a]× such that [a]× b = a × b."""
@@ -85,57 +111,32 @@ def _skew(a):
                       jnp.stack([-a1, a0, z], -1)], -2)
 
 
-def _motion_to_child(R, p, m):
-    """ᶦX_λ m̂: a motion vector in parent coordinates to child coordinates, child pose (R, p)."""
-    w, v = m
-    return R.T @ w, R.T @ (v + jnp.cross(w, p))
-
-
-def _force_to_parent(R, p, f):
-    """λX*_i f̂: a force vector in child coordinates to parent coordinates."""
-    n, f = f
-    Rf = R @ f
-    return R @ n + jnp.cross(p, Rf), Rf
-
-
 def _inertia_times(inertia, m):
-    """Î m̂ for a spatial inertia (mass, h, I_O) and a motion vector (ω, v)."""
+    """Î m̂ = (I_O ω + h × v, m v + ω × h) for spatial inertias (m, h, I_O) and motions (ω, v)."""
     mass, h, I_O = inertia
     w, v = m
-    return I_O @ w + jnp.cross(h, v), mass * v + jnp.cross(w, h)
-
-
-def _inertia_to_parent(R, p, inertia):
-    """λX*_i Î ᶦX_λ: a spatial inertia (mass, h, I_O) in child coordinates to parent ones.
-
-    With a = R h: h' = a + m p and I'_O = R I_O Rᵀ − [a]×[p]× − [p]×[a]× − m [p]×²
-    (the parallel-axis theorem, from I_O = Ī − m [c]×² and c' = R c + p)."""
-    mass, h, I_O = inertia
-    a, P = R @ h, _skew(p)
-    A = _skew(a)
-    return mass, a + mass * p, R @ I_O @ R.T - A @ P - P @ A - mass * (P @ P)
+    return _mv(I_O, w) + _cross(h, v), mass[..., None] * v + _cross(w, h)
 
 
 def _crm(m, u):
-    """m̂ ×  û (motion cross product)."""
-    w, v = m
-    wu, vu = u
-    return jnp.cross(w, wu), jnp.cross(w, vu) + jnp.cross(v, wu)
+    """m̂ × û (motion cross product)."""
+    (w, v), (wu, vu) = m, u
+    return _cross(w, wu), _cross(w, vu) + _cross(v, wu)
 
 
 def _crf(m, f):
     """m̂ ×* f̂ (force cross product)."""
-    w, v = m
-    n, fl = f
-    return jnp.cross(w, n) + jnp.cross(v, fl), jnp.cross(w, fl)
+    (w, v), (n, fl) = m, f
+    return _cross(w, n) + _cross(v, fl), _cross(w, fl)
 
 
-def _add(x, y):
-    return tuple(a + b for a, b in zip(x, y))
+def _dot6(m, f):
+    return _dot(m[0], f[0]) + _dot(m[1], f[1])
 
 
-def _dot(m, f):
-    return m[0] @ f[0] + m[1] @ f[1]
+def _cumsum(x, reverse=False):
+    """Σ_{j ≤ i} x_j (or Σ_{j ≥ i}) along the joint axis (−2) of (..., n, 3) arrays."""
+    return jnp.flip(jnp.cumsum(jnp.flip(x, -2), axis=-2), -2) if reverse else jnp.cumsum(x, axis=-2)
 
 
 class RigidBodyArm(eqx.Module):
@@ -208,103 +209,88 @@ class RigidBodyArm(eqx.Module):
         """Number of moving joints."""
         return len(self.joint_types)
 
-    # --- per-state building blocks (q, dq: (n,)) ------------------------------------------
+    # --- kinematics and spatial quantities in base coordinates --------------------------
 
-    def _poses(self, q):
-        """Pose (R_i, p_i) of body i in body i−1, i = 1…n (Featherstone's X_J X_T)."""
+    def _mask(self, kind):
+        return np.array([t == kind for t in self.joint_types], dtype=float)
+
+    def _world(self, q):
+        """Pose of every body in the base frame, R⁰ᵢ (..., n, 3, 3) and p⁰ᵢ (..., n, 3), composed
+        from the joint poses Rᵢ = Eᵢ Rot(aᵢ, qᵢ) (Rodrigues: 1 + sin q [a]× + (1 − cos q) [a]×²)
+        and pᵢ = tᵢ + Eᵢ aᵢ qᵢ (the motion factor of the other joint type is masked out)."""
+        rev, pri = self._mask("revolute"), self._mask("prismatic")
         s, c = sincos(q)
-        poses = []
-        for i, kind in enumerate(self.joint_types):
-            E, t, a = self.joint_rotation[i], self.joint_translation[i], self.axis[i]
-            if kind == "revolute":
-                K = _skew(a)  # Rodrigues: Rot(a, q) = 1 + sin q [a]× + (1 − cos q) [a]×²
-                poses.append((E + s[i] * (E @ K) + (1 - c[i]) * (E @ K @ K), t))
-            else:
-                poses.append((E, t + (E @ a) * q[i]))
-        return poses
+        E, K = self.joint_rotation, _skew(self.axis)
+        EK = _mm(E, K)
+        R = E + (s * rev)[..., None, None] * EK + ((1 - c) * rev)[..., None, None] * _mm(EK, K)
+        p = self.joint_translation + _mv(E, self.axis) * (q * pri)[..., None]
+        Rs, ps = jnp.unstack(R, axis=-3), jnp.unstack(p, axis=-2)
+        R_w, p_w = [Rs[0]], [ps[0]]
+        for Ri, pi in zip(Rs[1:], ps[1:]):
+            p_w.append(p_w[-1] + _mv(R_w[-1], pi))
+            R_w.append(_mm(R_w[-1], Ri))
+        return jnp.stack(R_w, axis=-3), jnp.stack(p_w, axis=-2)
 
-    def _S(self, i):
-        """Motion subspace Sᵢ (constant in body coordinates): (a, 0) revolute, (0, a) prismatic."""
-        a = self.axis[i]
-        z = jnp.zeros_like(a)
-        return (a, z) if self.joint_types[i] == "revolute" else (z, a)
+    def _spatial(self, q):
+        """Motion subspaces Sᵢ and spatial inertias Îᵢ = (mᵢ, hᵢ, I_O,ᵢ) in base coordinates.
 
-    def _body_inertia(self, i):
-        """Spatial inertia (m, h, I_O) of body i about its frame origin."""
-        m, c = self.mass[i], self.com[i]
-        C = _skew(c)
-        return m, m * c, self.inertia[i] - m * (C @ C)
+        Sᵢ = (u rev, u pri + p⁰ × u rev) with u = R⁰ aᵢ; hᵢ = mᵢ c⁰ᵢ and
+        I_O,ᵢ = R⁰ Īᵢ R⁰ᵀ + mᵢ(|c⁰ᵢ|² 1 − c⁰ᵢ c⁰ᵢᵀ) with c⁰ᵢ = R⁰ cᵢ + p⁰ (parallel axes)."""
+        R_w, p_w = self._world(q)
+        rev, pri = self._mask("revolute")[:, None], self._mask("prismatic")[:, None]
+        u = _mv(R_w, self.axis)
+        S = (u * rev, u * pri + _cross(p_w, u) * rev)
+        c = _mv(R_w, self.com) + p_w
+        m = self.mass
+        I_O = (_mm(_mm(R_w, self.inertia), jnp.swapaxes(R_w, -1, -2))
+               + m[..., None, None] * (_dot(c, c)[..., None, None] * jnp.eye(3) - c[..., :, None] * c[..., None, :]))
+        return S, (jnp.broadcast_to(m, c.shape[:-1]), m[..., None] * c, I_O)
 
-    def _rnea(self, q, dq, ddq, gravity: bool):
-        """Recursive Newton–Euler (Featherstone 2008, Table 5.1): τ = M q̈ + C q̇ + [G]."""
-        poses = self._poses(q)
-        z = jnp.zeros(3, dtype=self.mass.dtype)
-        v, a = (z, z), (z, -self.g if gravity else z)
-        forces = []
-        for i in range(self.n):
-            R, p = poses[i]
-            S = self._S(i)
-            vJ = (S[0] * dq[i], S[1] * dq[i])
-            v = _add(_motion_to_child(R, p, v), vJ)
-            a = _add(_add(_motion_to_child(R, p, a), (S[0] * ddq[i], S[1] * ddq[i])), _crm(v, vJ))
-            inertia = self._body_inertia(i)
-            forces.append(_add(_inertia_times(inertia, a), _crf(v, _inertia_times(inertia, v))))
-        tau = [None] * self.n
-        for i in reversed(range(self.n)):
-            tau[i] = _dot(self._S(i), forces[i])
-            if i > 0:
-                forces[i - 1] = _add(forces[i - 1], _force_to_parent(*poses[i], forces[i]))
-        return jnp.stack(tau)
+    def _rnea(self, q, dq=None, ddq=None, gravity=True):
+        """Recursive Newton–Euler (Featherstone 2008, Table 5.1) in base coordinates, where the
+        recursions are sums over the chain: vᵢ = Σ_{j≤i} Sⱼ q̇ⱼ, aᵢ = a₀ + Σ_{j≤i} (Sⱼ q̈ⱼ + vⱼ × Sⱼ q̇ⱼ)
+        with a₀ = (0, −g), fᵢ = Îᵢ aᵢ + vᵢ ×* Îᵢ vᵢ, τᵢ = Sᵢ · Σ_{k≥i} fₖ. None for q̇ or q̈: zero."""
+        S, inertia = self._spatial(q)
+        shape = S[0].shape
+        a_w, a_v = jnp.zeros(shape), jnp.zeros(shape)
+        if gravity:
+            a_v = a_v - self.g[..., None, :]
+        if dq is not None:
+            vJ = (S[0] * dq[..., None], S[1] * dq[..., None])
+            v = (_cumsum(vJ[0]), _cumsum(vJ[1]))
+            dw, dv = _crm(v, vJ)
+            a_w, a_v = a_w + _cumsum(dw), a_v + _cumsum(dv)
+        if ddq is not None:
+            a_w, a_v = a_w + _cumsum(S[0] * ddq[..., None]), a_v + _cumsum(S[1] * ddq[..., None])
+        f = _inertia_times(inertia, (a_w, a_v))
+        if dq is not None:
+            fc = _crf(v, _inertia_times(inertia, v))
+            f = (f[0] + fc[0], f[1] + fc[1])
+        return _dot6(S, (_cumsum(f[0], reverse=True), _cumsum(f[1], reverse=True)))
 
-    def _M(self, q):
-        """Composite-rigid-body algorithm (Featherstone 2008, Table 6.2)."""
-        poses = self._poses(q)
-        comp = [self._body_inertia(i) for i in range(self.n)]
-        for i in reversed(range(1, self.n)):
-            comp[i - 1] = _add(comp[i - 1], _inertia_to_parent(*poses[i], comp[i]))
-        rows = [[None] * self.n for _ in range(self.n)]
-        for i in range(self.n):
-            F = _inertia_times(comp[i], self._S(i))
-            rows[i][i] = _dot(self._S(i), F)
-            for j in reversed(range(i)):
-                F = _force_to_parent(*poses[j + 1], F)
-                rows[i][j] = rows[j][i] = _dot(self._S(j), F)
-        return jnp.stack([jnp.stack(r) for r in rows])
+    def _crba(self, q):
+        """Composite-rigid-body algorithm (Featherstone 2008, Table 6.2) in base coordinates:
+        composite inertias Îᶜᵢ = Σ_{k≥i} Îₖ, Fᵢ = Îᶜᵢ Sᵢ, M_ij = M_ji = Sⱼ · Fᵢ for j ≤ i."""
+        S, (m, h, I_O) = self._spatial(q)
+        comp = (jnp.flip(jnp.cumsum(jnp.flip(m, -1), axis=-1), -1), _cumsum(h, reverse=True),
+                jnp.flip(jnp.cumsum(jnp.flip(I_O, -3), axis=-3), -3))
+        F = _inertia_times(comp, S)
+        full = jnp.einsum("...ik,...jk->...ij", F[0], S[0]) + jnp.einsum("...ik,...jk->...ij", F[1], S[1])
+        lower = jnp.tril(full)
+        return lower + jnp.swapaxes(jnp.tril(full, -1), -1, -2)
 
     def _C(self, q, dq):
-        dM = jax.jacfwd(self._M)(q)  # dM[i, j, k] = ∂M_ij/∂q_k
+        dM = jax.jacfwd(self._crba)(q)  # dM[i, j, k] = ∂M_ij/∂q_k
         Mdot = dM @ dq
         b = jnp.einsum("ikj,k->ij", dM, dq)
         c = jnp.einsum("jki,k->ij", dM, dq)
         return 0.5 * (Mdot + b - c)
 
-    def _kinetic(self, q, dq):
-        """T = ½ Σ v̂ᵢ · Îᵢ v̂ᵢ (body velocities by the RNEA forward pass), J."""
-        poses = self._poses(q)
-        z = jnp.zeros(3, dtype=self.mass.dtype)
-        v, T = (z, z), 0.0
-        for i in range(self.n):
-            S = self._S(i)
-            v = _add(_motion_to_child(*poses[i], v), (S[0] * dq[i], S[1] * dq[i]))
-            T = T + 0.5 * _dot(v, _inertia_times(self._body_inertia(i), v))
-        return T
-
-    def _potential(self, q):
-        """P = −Σ mᵢ g · cᵢ (cᵢ the centre of mass in the base frame; zero at the base origin), J."""
-        R_w, p_w, P = jnp.eye(3, dtype=self.mass.dtype), jnp.zeros(3, dtype=self.mass.dtype), 0.0
-        for i, (R, p) in enumerate(self._poses(q)):
-            R_w, p_w = R_w @ R, p_w + R_w @ p
-            P = P - self.g @ (R_w @ (self.mass[i] * self.com[i]) + self.mass[i] * p_w)
-        return P
-
-    def _fd(self, q, dq, tau):
-        return solve_small(self._M(q), tau - self._rnea(q, dq, jnp.zeros_like(q), True))
-
     # --- the TwoLinkArm interface ----------------------------------------------------------
 
     def M(self, q):
         """Inertia matrix M(q) by CRBA, shape (..., n, n), symmetric positive definite."""
-        return jnp.vectorize(self._M, signature="(n)->(n,n)")(q)
+        return self._crba(q)
 
     def C(self, q, dq):
         """Coriolis matrix C(q, q̇) from the Christoffel symbols of M (Ṁ − 2C is skew), (..., n, n)."""
@@ -312,30 +298,34 @@ class RigidBodyArm(eqx.Module):
 
     def Cqdot(self, q, dq):
         """C(q, q̇) q̇ = RNEA(q, q̇, 0) − G(q) (one RNEA pass without gravity), shape (..., n)."""
-        return jnp.vectorize(lambda q, dq: self._rnea(q, dq, jnp.zeros_like(q), False),
-                             signature="(n),(n)->(n)")(q, dq)
+        return self._rnea(q, dq, None, gravity=False)
 
     def G(self, q):
         """Gravity vector G(q) = RNEA(q, 0, 0) = ∇P(q), shape (..., n), N·m or N."""
-        return jnp.vectorize(lambda q: self._rnea(q, jnp.zeros_like(q), jnp.zeros_like(q), True),
-                             signature="(n)->(n)")(q)
+        return self._rnea(q, None, None, gravity=True)
 
     def inverse_dynamics(self, q, dq, ddq):
         """τ = M(q) q̈ + C(q, q̇) q̇ + G(q) by RNEA, shape (..., n)."""
-        return jnp.vectorize(lambda q, dq, ddq: self._rnea(q, dq, ddq, True),
-                             signature="(n),(n),(n)->(n)")(q, dq, ddq)
+        return self._rnea(q, dq, ddq, gravity=True)
 
     def forward_dynamics(self, q, dq, tau):
-        """q̈ = M(q)⁻¹ (τ − C(q, q̇) q̇ − G(q)) (eq. 1; CRBA + RNEA + Cholesky), shape (..., n)."""
-        return jnp.vectorize(self._fd, signature="(n),(n),(n)->(n)")(q, dq, tau)
+        """q̈ = M(q)⁻¹ (τ − C(q, q̇) q̇ − G(q)) (eq. 1; CRBA, RNEA, then a Cholesky solve), shape (..., n)."""
+        M, rhs = self._crba(q), tau - self._rnea(q, dq, None, gravity=True)
+        M, rhs = jnp.broadcast_arrays(M, rhs[..., None])
+        return jnp.vectorize(solve_small, signature="(n,n),(n)->(n)")(M, rhs[..., 0])
 
     def kinetic_energy(self, q, dq):
-        """T(q, q̇) = ½ q̇ᵀ M q̇, J."""
-        return jnp.vectorize(self._kinetic, signature="(n),(n)->()")(q, dq)
+        """T = ½ Σ v̂ᵢ · Îᵢ v̂ᵢ = ½ q̇ᵀ M q̇ (body velocities as in RNEA), J."""
+        S, inertia = self._spatial(q)
+        v = (_cumsum(S[0] * dq[..., None]), _cumsum(S[1] * dq[..., None]))
+        return 0.5 * jnp.sum(_dot6(v, _inertia_times(inertia, v)), axis=-1)
 
     def potential_energy(self, q):
-        """P(q) = −Σ mᵢ g · cᵢ(q), with G = ∇P (zero with every centre of mass at the base origin), J."""
-        return jnp.vectorize(self._potential, signature="(n)->()")(q)
+        """P = −Σ mᵢ g · c⁰ᵢ(q) (c⁰ᵢ the centre of mass in the base frame), with G = ∇P; zero with
+        every centre of mass at the base origin, J."""
+        R_w, p_w = self._world(q)
+        h = self.mass[..., None] * (_mv(R_w, self.com) + p_w)
+        return -jnp.sum(_dot(self.g[..., None, :], h), axis=-1)
 
     def energy(self, q, dq):
         """Total energy T + P, J."""

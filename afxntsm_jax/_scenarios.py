@@ -52,6 +52,7 @@ import numpy as np
 from ._actuation import actuation
 from ._batch import broadcast_system
 from ._nlink import NLinkArm, default_links
+from ._rigid_body import RigidBodyArm
 from ._nlink_presets import arm_system, nlink_q0
 from ._presets import make_controller
 
@@ -433,6 +434,9 @@ def scenario_systems(inputs: dict, controller, base=None):
     if isinstance(base.plant, NLinkArm):
         masses = lambda s: (s.plant.m,)  # noqa: E731
         mass_values = (system.nominal.m * ratio,)
+    elif isinstance(base.plant, RigidBodyArm):  # a URDF arm
+        masses = lambda s: (s.plant.mass,)  # noqa: E731
+        mass_values = (system.nominal.mass * ratio,)
     else:  # the closed-form TwoLinkArm
         masses = lambda s: (s.plant.m1, s.plant.m2)  # noqa: E731
         mass_values = (system.nominal.m1 * ratio[:, 0], system.nominal.m2 * ratio[:, 1])

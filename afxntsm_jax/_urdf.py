@@ -228,7 +228,12 @@ def load_urdf_string(text, locked=None, *, gravity=(0.0, 0.0, -9.81), source="<s
         j = joints[name]
         if j["type"] == "fixed":
             raise err("joint", name, "named in locked is already fixed")
-        pos = float(pos)
+        try:
+            pos = float(pos)
+        except (TypeError, ValueError):
+            raise err("joint", name, f"locked position {pos!r} is not a number") from None
+        if not np.isfinite(pos):
+            raise err("joint", name, f"locked position {pos!r} is not finite")
         if j["type"] == "prismatic":
             j["p"] = j["p"] + j["R"] @ (j["axis"] * pos)
         else:

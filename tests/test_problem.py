@@ -221,3 +221,34 @@ def test_actuation_numbers_are_scenario_parameters():
     mixed = p.replace({"scenario": {"sample_period": {"dist": "choice", "values": [0.0, 1e-3]}}})
     with pytest.raises(ValueError, match="sample_period must be > 0 in every scenario or 0"):
         afx.sample_inputs(mixed.scenarios(), 16, 0)
+
+
+ROBOTS = os.path.join(EXAMPLES, "robots")
+
+
+def test_urdf_robot_in_a_problem(capsys):
+    """[robot] model = "urdf": the paper's arm as a URDF gives the closed-form run (1 s, to 1e-12); the
+    6-joint example with its fingers locked runs through simulate; its nominal model scales the file's
+    masses by 1 / mass_ratio; bad robot sections are one line, exit 2."""
+    paper = afx.paper_problem("paper2").replace({"run.t_final": 1.0})
+    urdf = paper.replace({"robot.model": "urdf", "robot.urdf": os.path.join(ROBOTS, "paper2dof.urdf"),
+                          "robot.gravity": [0.0, -9.8, 0.0]})
+    assert isinstance(urdf.plant(), afx.RigidBodyArm) and urdf.n == 2
+    a = afx.simulate(paper.system(), *paper.initial_state(), paper.options()).trajectory
+    b = afx.simulate(urdf.system(), *urdf.initial_state(), urdf.options()).trajectory
+    assert_allclose(b.q, a.q, rtol=1e-12, atol=1e-12)
+    assert_allclose(b.outputs.u, a.outputs.u, rtol=1e-9, atol=1e-9)
+    arm6 = os.path.join(ROBOTS, "arm6_gripper.urdf")
+    code, out, err = run_cli(capsys, "simulate", "--robot", arm6, "--param",
+                             "robot.locked={finger_left_joint = 0.01, finger_right_joint = 0.01}",
+                             "--t-final", "0.2", "--json")
+    assert code == 0, err
+    obj = json.loads(out)
+    assert obj["status"] == "ok" and len(obj["rms"]) == 6 and obj["problem"]["robot"]["links"] == 6
+    p6 = afx.Problem.from_dict(obj["problem"])
+    assert_allclose(p6.plant(nominal=True).mass, p6.plant().mass / 1.25, rtol=1e-15, atol=0)
+    for argv, needle in ((["--robot", arm6], "branch"), (["--param", "robot.model='urdf'"], "robot.urdf is missing"),
+                         (["--robot", os.path.join(ROBOTS, "paper2dof.urdf"), "--param", "robot.m=[1, 2]"],
+                          "robot.m does not apply")):
+        code, out, err = run_cli(capsys, "simulate", "--t-final", "0.1", *argv)
+        assert code == 2 and out == "" and len(err.strip().splitlines()) == 1 and needle in err, err

@@ -122,8 +122,9 @@ def add_problem_options(p, *, case_default=None):
                    "actuation.sample_period=1e-3, reference.kind='\"sinusoid\"', robot.m=[0.6,1.4]")
 
 
-def load_problem_args(args, default_case="paper2"):
-    """The `Problem` of --problem or --case (one of them), then --param changes."""
+def load_problem_args(args, default_case="paper2", first=None):
+    """The `Problem` of --problem or --case (one of them), then the changes ``first`` (a command's own
+    flags that others depend on, e.g. --robot) together with the --param changes."""
     import tomllib
 
     from afxntsm_jax import load_problem, paper_problem
@@ -131,7 +132,7 @@ def load_problem_args(args, default_case="paper2"):
     if args.problem is not None and args.case is not None:
         raise ValueError("give --problem FILE or --case NAME, not both")
     problem = load_problem(args.problem) if args.problem is not None else paper_problem(args.case or default_case)
-    changes = {}
+    changes = dict(first or {})
     for item in args.param:
         name, sep, value = item.partition("=")
         sec, dot, key = name.strip().partition(".")

@@ -1,5 +1,6 @@
 """`afxntsm simulate`: one closed-loop run of a problem (SPEC §10), metrics as JSON, optional plot."""
 
+import os
 import sys
 
 import afxntsm_jax as afx
@@ -24,6 +25,7 @@ def add_parser(sub):
     p.add_argument("--controller", help="controller: " + ", ".join(afx.CONTROLLERS))
     p.add_argument("--links", type=count, metavar="N",
                    help="number of links N >= 2 (N > 2: the planar N-link arm of afxntsm_jax._nlink_presets)")
+    p.add_argument("--robot", metavar="FILE.urdf", help="a serial arm from a URDF file (robot.model = \"urdf\")")
     p.add_argument("--q0", nargs="+", type=finite, metavar="Q", help="initial joint angles, rad (N values)")
     p.add_argument("--dq0", nargs="+", type=finite, metavar="D", help="initial joint rates, rad/s (N values)")
     p.add_argument("--t-final", type=positive, help=f"horizon T, s (default {d['t_final'].default:g})")
@@ -52,12 +54,14 @@ _FAULT_FLAGS = {"fault_time": "time", "fault_gain": "gain", "fault_bias": "bias"
 #: problem key → the flag that sets it (for error messages).
 _FLAG_OF = {**{f"fault[0].{key}": "--" + flag.replace("_", "-") for flag, key in _FAULT_FLAGS.items()},
             **{f"run.{k}": "--" + k.replace("_", "-") for k in ("t_final", "dt", "solver", "dtype", "epsilon")},
+            "robot.urdf": "--robot",
             "initial.q0": "--q0", "initial.dq0": "--dq0", "controller.name": "--controller"}
 
 
 def problem(args):
     """The problem of --problem/--case, then --param, then the flags."""
-    prob = load_problem_args(args)
+    prob = load_problem_args(args, first={"robot.model": "urdf", "robot.urdf": os.path.abspath(args.robot)}
+                             if args.robot is not None else None)
     changes = {}
     if args.links is not None:
         if args.links < 2:
