@@ -32,13 +32,16 @@ def test_shipped_paper_files_are_the_paper_loops(case):
 
 
 def test_resolved_echo_round_trips(tmp_path):
-    """to_dict fills every default; the JSON echo loads back to the same problem."""
+    """to_dict fills every default (of the robot model in use); the JSON echo loads back to the same
+    problem."""
     prob = afx.load_problem(os.path.join(EXAMPLES, "realistic_2dof.toml"))
     d = prob.to_dict()
     assert set(d) == set(afx.PROBLEM_SCHEMA) | {"scenario"}
+    urdf_only = {"urdf", "locked", "gravity"}
     for section, keys in afx.PROBLEM_SCHEMA.items():
         if section != "fault":
-            assert set(keys) <= set(d[section]), section
+            assert set(keys) - (urdf_only if section == "robot" else set()) <= set(d[section]), section
+    assert not urdf_only & set(d["robot"])
     assert d["actuation"]["torque_limit"] == [300.0, 100.0] and d["fault"][0]["zeta"] == "inf"
     path = tmp_path / "echo.json"
     path.write_text(json.dumps({"problem": d}))
