@@ -255,3 +255,16 @@ def test_urdf_robot_in_a_problem(capsys):
                           "robot.m does not apply")):
         code, out, err = run_cli(capsys, "simulate", "--t-final", "0.1", *argv)
         assert code == 2 and out == "" and len(err.strip().splitlines()) == 1 and needle in err, err
+
+
+@pytest.mark.parametrize("robot, n", [("ur5", 6), ("panda", 7)])
+def test_shipped_robot_problems_run(capsys, robot, n):
+    """examples/robots/{ur5,panda}.toml (URDF arms, effort torque limits, a joint-2 fault) run through
+    simulate (0.3 s): ok, n joints, torques within the URDF's effort."""
+    path = os.path.join(ROBOTS, f"{robot}.toml")
+    code, out, err = run_cli(capsys, "simulate", "--problem", path, "--t-final", "0.3", "--json")
+    assert code == 0, err
+    obj = json.loads(out)
+    effort = afx.load_problem(path).plant().limits.effort
+    assert obj["status"] == "ok" and len(obj["rms"]) == n
+    assert np.all(np.asarray(obj["max_abs_u"]) <= np.asarray(effort))

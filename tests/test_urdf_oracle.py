@@ -10,6 +10,8 @@ q̈ (aba). Tolerance: rtol 1e-10 with an atol floor of 1e-10·max|·| over the c
 Locked gripper fingers are compared with `pin.buildReducedModel`.
 """
 
+import os
+
 import equinox as eqx
 import jax
 import numpy as np
@@ -119,3 +121,29 @@ def test_locked_fingers_match_reduced_model(which, ours, tmp_path):
     rng = np.random.default_rng(4)
     q, dq, tau = random_states(rng, arm.n, STATES)
     compare(jax.device_get(ours(arm, q, dq, tau)), pinocchio(reduced, arm, q, dq, tau), which)
+
+
+ROBOTS = os.path.join(os.path.dirname(__file__), "..", "examples", "robots")
+PANDA_FINGERS = {"panda_finger_joint1": 0.02, "panda_finger_joint2": 0.02}
+
+
+@pytest.mark.parametrize("name, locked", [("ur5", {}), ("panda", PANDA_FINGERS)])
+def test_shipped_arms_match_pinocchio(name, locked, ours):
+    """The shipped UR5 and Panda (example-robot-data's kinematics and inertials): M, C q̇ + G, G and q̈
+    against Pinocchio at 10 random states inside the joint limits (the Panda's fingers locked at 2 cm
+    in both) to the 1e-10 relative of the random chains."""
+    path = os.path.join(ROBOTS, f"{name}.urdf")
+    arm = load_urdf(path, locked=locked)
+    model = pin.buildModelFromUrdf(path)
+    if locked:
+        q_ref = pin.neutral(model)
+        ids = [model.getJointId(j) for j in locked]
+        for j, pos in zip(ids, locked.values()):
+            q_ref[model.joints[j].idx_q] = pos
+        model = pin.buildReducedModel(model, ids, q_ref)
+    assert arm.n == model.nv == {"ur5": 6, "panda": 7}[name]
+    rng = np.random.default_rng(7)
+    lo, hi = np.maximum(arm.limits.lower, -np.pi), np.minimum(arm.limits.upper, np.pi)
+    q = rng.uniform(lo, hi, (STATES, arm.n))
+    dq, tau = rng.uniform(-2, 2, (STATES, arm.n)), rng.uniform(-20, 20, (STATES, arm.n))
+    compare(jax.device_get(ours(arm, q, dq, tau)), pinocchio(model, arm, q, dq, tau), name)
