@@ -268,3 +268,32 @@ def test_shipped_robot_problems_run(capsys, robot, n):
     effort = afx.load_problem(path).plant().limits.effort
     assert obj["status"] == "ok" and len(obj["rms"]) == n
     assert np.all(np.asarray(obj["max_abs_u"]) <= np.asarray(effort))
+
+
+@pytest.mark.slow
+def test_gradient_through_the_ur5_loop_matches_finite_differences():
+    """AFxNTSM (φ = 0.05) on the UR5 problem over 0.2 s: d RMS / d(gains, q0) finite and within rtol 1e-4
+    of central differences (h = 1e-5·|gain|, 1e-6 rad) for every gain with a resolvable gradient (slow:
+    the 6-joint gradient compiles in ~40 s)."""
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    p = afx.load_problem(os.path.join(ROBOTS, "ur5.toml"))
+    system = p.system()
+    ctrl = afx.set_gains(system.controller, phi=0.05)
+    q0, dq0 = p.initial_state()
+    opts = afx.SimOptions(t1=0.2)
+
+    def loss(ctrl, q0):
+        m, status, _ = afx.rollout(eqx.tree_at(lambda s: s.controller, system, ctrl), q0, dq0, opts)
+        return jnp.mean(m.rms)
+
+    f, (gc, gq) = jax.jit(loss), jax.jit(jax.grad(loss, argnums=(0, 1)))(ctrl, q0)
+    for name in ("theta1", "theta2", "gamma1", "gamma2"):
+        v = float(getattr(ctrl, name))
+        h = 1e-5 * abs(v)
+        fd = (f(afx.set_gains(ctrl, **{name: v + h}), q0) - f(afx.set_gains(ctrl, **{name: v - h}), q0)) / (2 * h)
+        assert_allclose(float(getattr(gc, name)), fd, rtol=1e-4, atol=0, err_msg=name)
+    for j in range(6):
+        e = jnp.zeros(6).at[j].set(1e-6)
+        assert_allclose(float(gq[j]), (f(ctrl, q0 + e) - f(ctrl, q0 - e)) / 2e-6, rtol=1e-4, atol=0)
