@@ -91,8 +91,7 @@ def run_study(out_dir, study: ActuationStudy = ActuationStudy(), *, progress=Tru
     structure = (cells["sample_period"] > 0).astype(int) * 2 + (cells["noise_q"] > 0)
     metrics, status = {}, {}
     for name in study.controllers:
-        ctrl = afx.make_controller(name, **{k: v for k, v in study.base().controller["gains"].items()
-                                            if k in afx.gain_names(afx.make_controller(name))})
+        ctrl = afx.make_controller(name, **study.base().gains_for(name))
         parts = []
         for s in np.unique(structure):
             idx = np.flatnonzero(structure == s)

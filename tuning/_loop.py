@@ -91,10 +91,8 @@ class TuneConfig:
     def __post_init__(self):
         if self.problem is not None:
             p = afx.Problem.from_dict(self.problem, where="problem")
-            per_joint = [k for k, v in p.controller["gains"].items() if isinstance(v, list)]
-            if per_joint:
-                raise ValueError(f"controller.gains.{per_joint[0]}: tune shares each gain over the joints; give a "
-                                 f"number")
+            p.gains_for(self.controller if self.controller in TUNED else "afxntsm",
+                        shared="tune shares each gain over the joints")
             if p.n != self.links:
                 raise ValueError(f"links = {self.links} but the problem has {p.n} joints")
             afx.check_sampling(p.system().actuation, self.train_dt)
@@ -163,9 +161,7 @@ class Setup:
     def __init__(self, cfg: TuneConfig):
         self.cfg = cfg
         problem = case2_problem(cfg) if cfg.problem is None else afx.Problem.from_dict(cfg.problem)
-        known = afx.gain_names(afx.make_controller(cfg.controller))
-        controller = afx.set_gains(afx.make_controller(cfg.controller),
-                                   **{k: v for k, v in problem.controller["gains"].items() if k in known})
+        controller = afx.make_controller(cfg.controller, **problem.gains_for(cfg.controller))
         self.system = eqx.tree_at(lambda s: s.controller, problem.system(), controller)
         names = tuple(cfg.gains) or DEFAULT_TUNED[cfg.controller]
         self.initial_gains = {k: v for k, v in afx.gains(controller).items() if k in names}

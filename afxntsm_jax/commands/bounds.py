@@ -33,12 +33,7 @@ def run(args):
         if name not in _CONTROLLERS:
             raise ValueError(f"controller.name = {name!r} has no fixed-time bounds: give --controller "
                              f"{' or '.join(_CONTROLLERS)}")
-        known = afx.gain_names(afx.make_controller(name))
-        gains = {k: v for k, v in problem.controller["gains"].items() if k in known}
-        per_joint = [k for k, v in gains.items() if isinstance(v, list)]
-        if per_joint:
-            raise ValueError(f"controller.gains.{per_joint[0]}: the bounds are stated for one gain per term; "
-                             f"give a number")
+        gains = problem.gains_for(name, shared="the bounds are stated for one gain per term")
     args.controller = name
     ctrl = afx.make_controller(name, **{**gains, **parse_sets(args.gains)})
     out = {k: float(v) for k, v in afx.fixed_time_bounds(ctrl).items()}

@@ -85,16 +85,13 @@ def run(args):
         epsilon=args.epsilon, epsilon_s=args.epsilon_s, chunk_size=args.chunk_size,
         problem=problem.to_dict() if problem else None,
     )
+    gains = {}
     if problem is not None:
-        per_joint = [k for k, v in problem.controller["gains"].items() if isinstance(v, list)]
-        if per_joint:
-            raise ValueError(f"controller.gains.{per_joint[0]}: the settling study compares with the bounds of "
-                             f"one gain per surface term; give a number")
+        gains = problem.gains_for("fxntsm", shared="the settling study compares with the bounds of one gain "
+                                  "per surface term")
         for _, dt in cfg.dt_bands:
             afx.check_sampling(problem.system().actuation, dt)
-    known = set(afx.gain_names(afx.make_controller("fxntsm")))
-    gains = {**{k: v for k, v in (problem.controller["gains"] if problem else {}).items() if k in known},
-             **parse_sets(args.gains)}
+    gains.update(parse_sets(args.gains))
     controllers(gains)  # validates the gains before any work
     print(f"settling study: {len(cfg.magnitudes())} magnitudes x {len(cfg.directions)} directions x "
           f"{len(cfg.fault_times)} fault times per controller, horizon {cfg.t1:g} s ...", file=sys.stderr)
