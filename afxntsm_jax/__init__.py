@@ -2,7 +2,9 @@
 sliding-mode fault-tolerant control (FxNTSM / AFxNTSM), with gain auto-tuning.
 
 float64 is not switched on by importing this package: enable it with
-``jax.config.update("jax_enable_x64", True)`` (the CLI does).
+``jax.config.update("jax_enable_x64", True)`` (the CLI does). For the CLI's speed in a script
+or notebook, call `configure_xla_cpu()` before the first computation (the XLA CPU flags and
+one device per core).
 """
 
 from . import _numerics as numerics
@@ -18,6 +20,7 @@ from ._controllers import (
     CTC, DEFAULT_XI, NTSM, AbstractController, AbstractFixedTimeSMC, AFxNTSM, ControlOutput, FxNTSM,
     computed_torque,
 )
+from ._fast import configure_xla_cpu
 from ._faults import ActuatorFault, gain_fault, no_fault
 from ._io import (
     CorruptFileError, atomic_write, claim_folder, differing_keys, identity_hash, load_arrays, save_arrays, to_jsonable,

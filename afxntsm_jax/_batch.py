@@ -11,6 +11,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ._actuation import check_sampling
+from ._fast import BLOCK_PER_DEVICE, SCALARIZE_MIN_BATCH, batch_vmap
 from ._metrics import Metrics
 from ._simulate import OK, SimOptions, mask_failed, prepare, rollout
 
@@ -41,13 +42,38 @@ def broadcast_system(system, batch_size: int):
     )
 
 
-@eqx.filter_jit
-def _rollout_batch(system, q0, dq0, opts, system_axis):
+def _rollout_batch(system, q0, dq0, opts, system_axis, per_device):
     def one(s, a, b):
         metrics, status, _ = rollout(s, a, b, opts)
         return metrics, status
 
-    return jax.vmap(one, in_axes=(system_axis, 0, 0))(system, q0, dq0)
+    return batch_vmap(one, (system_axis, 0, 0), per_device=per_device)(system, q0, dq0)
+
+
+@eqx.filter_jit
+def _rollout_shared(unique, index, static, q0, dq0, opts, system_axis, per_device):
+    leaves = [unique[i] for i in index]
+    return _rollout_batch(eqx.combine(jax.tree_util.tree_unflatten(static[0], leaves), static[1]), q0, dq0, opts,
+                          system_axis, per_device)
+
+
+def _dedup(system):
+    """(unique array leaves, the index of each array leaf among them, structure): leaves equal in
+    value — e.g. the kinematic parameters the true arm and the nominal model share — are passed
+    once, so that XLA computes what depends only on them once (common-subexpression elimination)."""
+    arrays, rest = eqx.partition(system, eqx.is_array)
+    leaves, treedef = jax.tree_util.tree_flatten(arrays)
+    unique, index, seen = [], [], {}
+    for x in leaves:
+        h = np.asarray(x)
+        key = (h.shape, h.dtype.str, hash(h.tobytes()))
+        j = next((j for j in seen.get(key, ()) if np.array_equal(np.asarray(unique[j]), h)), None)
+        if j is None:
+            j = len(unique)
+            unique.append(x)
+            seen.setdefault(key, []).append(j)
+        index.append(j)
+    return unique, tuple(index), (treedef, rest)
 
 
 def _take(tree, sl, pad):
@@ -62,9 +88,6 @@ def _take(tree, sl, pad):
     return jax.tree_util.tree_map(f, tree)
 
 
-#: Members per device from which `simulate_batch` scalarises the step by default (SimOptions.scalarize):
-#: 2.5× faster from 8 members (T = 1 s: 1.7 vs 4.4 ms); at 1 member as fast, at twice the compile time.
-SCALARIZE_MIN_BATCH = 8
 #: Members per device from which a chunk is sharded over all local devices (below: one device;
 #: a single trajectory runs 2× faster on one of two CPU devices than padded over both).
 SHARD_MIN_BATCH = 64
@@ -88,8 +111,10 @@ def simulate_batch(
     leading batch axis (``system_axis=0``, see `broadcast_system`): initial
     states, fault times and parameters, plant parameters and gains all batch
     this way. Members run ``chunk_size`` at a time (memory is bounded by the
-    chunk); a chunk of at least `SHARD_MIN_BATCH` members per device is
-    sharded over all local devices. The last chunk is padded, so one compilation serves every chunk.
+    chunk), in equal blocks of at most `BLOCK_PER_DEVICE` members per device (cache-sized); a
+    chunk of at least `SHARD_MIN_BATCH` members per device is sharded over all local devices.
+    The last block is padded, so one compilation serves every block. Array leaves equal in value
+    (the kinematics the true arm and the nominal model share) are passed once (`_dedup`).
     """
     system, q0, dq0 = prepare(system, q0, dq0, dtype, batched=True)
     check_sampling(system.actuation, opts.dt, adaptive=opts.adaptive)
@@ -103,7 +128,8 @@ def simulate_batch(
     if cs < SHARD_MIN_BATCH * len(devices):  # too small to pay for the partitioned execution
         devices = devices[:1]
     nd = len(devices)
-    cs = -(-cs // nd) * nd
+    blocks = -(-cs // (BLOCK_PER_DEVICE * nd))  # chunks beyond BLOCK_PER_DEVICE per device run in equal blocks
+    cs = -(-cs // (blocks * nd)) * nd
     if opts.scalarize is None:  # SIMD over members pays once each device has a few vectors' worth
         opts = dataclasses.replace(opts, scalarize=cs // nd >= SCALARIZE_MIN_BATCH)
     sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch")) if nd > 1 else None
@@ -127,7 +153,8 @@ def simulate_batch(
             args = jax.device_put(args, sharding)
             if system_axis == 0:
                 sys_c = eqx.combine(jax.device_put(eqx.filter(sys_c, eqx.is_array), sharding), system)
-        metrics, status = _rollout_batch(sys_c, *args, opts, system_axis)
+        unique, index, static = _dedup(sys_c)
+        metrics, status = _rollout_shared(unique, index, static, *args, opts, system_axis, cs // nd)
         keep = stop - i
         chunks.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:keep], (metrics, status)))
     metrics, status = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, 0), *chunks)

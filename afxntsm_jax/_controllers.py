@@ -52,9 +52,10 @@ def computed_torque(nominal, q, dq, ddq_ref):
     """u = C0 q̇ + G0 + M0 q̈_ref: the torque for which the nominal model gives q̈ = q̈_ref.
 
     Equivalent to −M0(Ω + v) of eqs. 18 and 31 with q̈_ref = q̈_d − v and
-    Ω = −M0⁻¹(C0 q̇ + G0) − q̈_d (eq. 7), without forming M0⁻¹.
+    Ω = −M0⁻¹(C0 q̇ + G0) − q̈_d (eq. 7), without forming M0⁻¹: the nominal model's inverse
+    dynamics (for a rigid-body chain one RNEA pass, without M0).
     """
-    return nominal.Cqdot(q, dq) + nominal.G(q) + nominal.M(q) @ ddq_ref
+    return nominal.inverse_dynamics(q, dq, ddq_ref)
 
 
 def _bound(xi, q, dq):

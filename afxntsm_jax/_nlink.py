@@ -1,4 +1,4 @@
-"""Planar n-link arms whose M, C, G come from the Lagrangian by autodiff (eq. 1, SPEC §1).
+"""Planar n-link arms: M, C q̇, G in closed form from the link kinematics (eq. 1, SPEC §1).
 
 Link i (1-based) has mass m_i, length l_i, centre-of-mass distance r_i from
 its proximal joint and inertia J_i about its centre of mass. Joint angles are
@@ -7,16 +7,17 @@ the absolute angle of link i is φ_i = q_1 + … + q_i, and its centre of mass i
 
     c_i = Σ_{j<i} l_j (cos φ_j, sin φ_j) + r_i (cos φ_i, sin φ_i).
 
-From these kinematics alone, by JAX autodiff:
+From these kinematics, with the Jacobians J_i = ∂c_i/∂q (lower triangular in the joints):
 
-- T(q, q̇) = ½ Σ_i (m_i |ċ_i|² + J_i φ̇_i²), with ċ_i = ∂c_i/∂q · q̇ (a jvp);
-- M(q) = ∂²T/∂q̇² (T is quadratic in q̇, so this is exact);
-- C(q, q̇)_ij = Σ_k Γ_ijk q̇_k with the Christoffel symbols of M,
+- T(q, q̇) = ½ Σ_i (m_i |ċ_i|² + J_i φ̇_i²), ċ_i = J_i q̇;
+- M(q) = ∂²T/∂q̇² = Σ_i m_i J_iᵀ J_i + J_i 1_{j,k ≤ i};
+- C q̇ = Σ_i m_i J_iᵀ c̈_i|_{q̈=0} (the centripetal accelerations of the centres of mass);
+- C(q, q̇)_ij = Σ_k Γ_ijk q̇_k with the Christoffel symbols of M by autodiff,
   Γ_ijk = ½ (∂M_ij/∂q_k + ∂M_ik/∂q_j − ∂M_jk/∂q_i), so Ṁ − 2C is skew-symmetric;
-- C q̇ = Ṁ q̇ − ∂T/∂q (the same Christoffel sum, evaluated without forming the
-  n×n×n array ∂M/∂q: one forward-over-reverse pass through T);
-- P(q) = g Σ_i m_i y_{c,i} and G = ∇P.
+- P(q) = g Σ_i m_i y_{c,i} and G = ∇P = g Σ_i m_i ∂y_{c,i}/∂q.
 
+The closed forms are the Lagrangian's (tested against its autodiff derivatives) at a
+fraction of their operations, so the batched closed loop stays small.
 For n = 2 this is the closed-form `TwoLinkArm` (the length of the last link
 never enters M, C or G). Every method takes (…, n) arrays (leading axes
 broadcast; the parameters are one arm: vmap the arm for batches of arms) and is
@@ -87,8 +88,26 @@ class NLinkArm(eqx.Module):
         """P(q) = g Σ m_i y_{c,i}, J (zero with all links horizontal)."""
         return self.g * jnp.sum(self.m * self._com(q)[1], axis=-1)
 
+    def _jacobians(self, q):
+        """(Jx, Jy, s, c): ∂c_i/∂q_j (n, n), zero for j > i, and sin φ, cos φ.
+
+        With P_i = Σ_{l<i} l_l (sin φ_l, cos φ_l): ∂x_{c,i}/∂q_j = −(P^s_i − P^s_j + r_i sin φ_i),
+        ∂y_{c,i}/∂q_j = P^c_i − P^c_j + r_i cos φ_i for j ≤ i."""
+        phi = jnp.cumsum(q, axis=-1)
+        s, c = jnp.sin(phi), jnp.cos(phi)
+        lower = np.tril(np.ones((q.shape[-1],) * 2))
+        Ps, Pc = _exclusive_cumsum(self.l * s), _exclusive_cumsum(self.l * c)
+        Jx = -lower * (Ps[..., :, None] - Ps[..., None, :] + (self.r * s)[..., :, None])
+        Jy = lower * (Pc[..., :, None] - Pc[..., None, :] + (self.r * c)[..., :, None])
+        return Jx, Jy, s, c
+
     def _M(self, q):
-        return jax.hessian(self._kinetic, argnums=1)(q, jnp.zeros_like(q))
+        """M = Σ_i m_i (J_{x,i}ᵀ J_{x,i} + J_{y,i}ᵀ J_{y,i}) + J_i 1_{j,k ≤ i} (= ∂²T/∂q̇²)."""
+        Jx, Jy, _, _ = self._jacobians(q)
+        lower = np.tril(np.ones((q.shape[-1],) * 2))
+        mJx, mJy = self.m[..., :, None] * Jx, self.m[..., :, None] * Jy
+        return (jnp.swapaxes(Jx, -1, -2) @ mJx + jnp.swapaxes(Jy, -1, -2) @ mJy
+                + (lower.T * self.J[..., None, :]) @ lower)
 
     def _C(self, q, dq):
         dM = jax.jacfwd(self._M)(q)  # dM[i, j, k] = ∂M_ij/∂q_k
@@ -98,9 +117,17 @@ class NLinkArm(eqx.Module):
         return 0.5 * (Mdot + b - c)
 
     def _Cqdot(self, q, dq):
-        dT_ddq = lambda q_: jax.grad(self._kinetic, argnums=1)(q_, dq)  # noqa: E731  M(q) q̇
-        _, Mdot_dq = jax.jvp(dT_ddq, (q,), (dq,))
-        return Mdot_dq - jax.grad(self._kinetic, argnums=0)(q, dq)
+        """C q̇ = Σ_i m_i J_iᵀ c̈_i(q̈ = 0), c̈_i = −Σ_{l<i} l_l φ̇_l² (cos φ_l, sin φ_l) − r_i φ̇_i² (cos φ_i, sin φ_i)
+        (the rotational terms J_i φ̈_i carry no velocity product in the plane)."""
+        Jx, Jy, s, c = self._jacobians(q)
+        w2 = jnp.cumsum(dq, axis=-1) ** 2
+        ax = -(_exclusive_cumsum(self.l * w2 * c) + self.r * w2 * c)
+        ay = -(_exclusive_cumsum(self.l * w2 * s) + self.r * w2 * s)
+        return (self.m * ax) @ Jx + (self.m * ay) @ Jy
+
+    def _G(self, q):
+        """G = ∇P = g Σ_i m_i ∂y_{c,i}/∂q."""
+        return self.g * (self.m @ self._jacobians(q)[1])
 
     # --- the TwoLinkArm interface ----------------------------------------------------------
 
@@ -118,7 +145,7 @@ class NLinkArm(eqx.Module):
 
     def G(self, q):
         """Gravity vector G(q) = ∇P(q), shape (..., n), N·m."""
-        return jnp.vectorize(jax.grad(self._potential), signature="(n)->(n)")(q)
+        return jnp.vectorize(self._G, signature="(n)->(n)")(q)
 
     def kinetic_energy(self, q, dq):
         """T(q, q̇) = ½ q̇ᵀ M q̇, J."""
@@ -132,11 +159,15 @@ class NLinkArm(eqx.Module):
         """Total energy T + P, J."""
         return self.kinetic_energy(q, dq) + self.potential_energy(q)
 
+    def inverse_dynamics(self, q, dq, ddq):
+        """τ = C(q, q̇) q̇ + G(q) + M(q) q̈ (eq. 1), shape (..., n)."""
+        return self.Cqdot(q, dq) + self.G(q) + (self.M(q) @ ddq[..., None])[..., 0]
+
     def forward_dynamics(self, q, dq, tau):
         """q̈ = M(q)⁻¹ (τ − C(q, q̇) q̇ − G(q)) (eq. 1), shape (..., n)."""
 
         def one(q, dq, tau):
-            return solve_small(self._M(q), tau - self._Cqdot(q, dq) - jax.grad(self._potential)(q))
+            return solve_small(self._M(q), tau - self._Cqdot(q, dq) - self._G(q))
 
         return jnp.vectorize(one, signature="(n),(n),(n)->(n)")(q, dq, tau)
 

@@ -68,17 +68,41 @@ def safe_sqrt(x):
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1)), 0)
 
 
-def solve_small(A, b):
-    """A⁻¹ b for a small symmetric positive-definite A (n×n).
+#: Largest n for which `solve_small` unrolls its factorisation (beyond: LAPACK's Cholesky).
+UNROLL_MAX_N = 12
 
-    n = 2 uses the closed-form inverse (much faster than a LAPACK call per
-    batch member on CPU; entries by `jnp.unstack`, whose transpose is one stack
-    rather than a pad per entry); larger n use a Cholesky solve.
+
+def solve_small(A, b):
+    """A⁻¹ b for a small symmetric positive-definite A (n×n), batched over leading axes.
+
+    n = 2 uses the closed-form inverse; n ≤ `UNROLL_MAX_N` an unrolled LDLᵀ factorisation
+    (no square root) with forward and back substitution, as element-wise operations on the
+    entries (entries by `jnp.unstack`, whose transpose is one stack rather than a pad per
+    entry): on CPU a LAPACK call per batch member costs more than the whole solve, and these
+    vectorise over a batch. Larger n use a Cholesky solve.
     """
-    if A.shape[-1] == 2:
+    n = A.shape[-1]
+    if n == 2:
         (a, c), (_, d) = (jnp.unstack(row, axis=-1) for row in jnp.unstack(A, axis=-2))
         b0, b1 = jnp.unstack(b, axis=-1)
         det = a * d - c * c
         return jnp.stack([(d * b0 - c * b1) / det, (a * b1 - c * b0) / det], axis=-1)
-    L = jnp.linalg.cholesky(A)
-    return jsl.cho_solve((L, True), b)
+    if n > UNROLL_MAX_N:
+        L = jnp.linalg.cholesky(A)
+        return jsl.cho_solve((L, True), b)
+    a = [jnp.unstack(row, axis=-1) for row in jnp.unstack(A, axis=-2)]  # lower triangle used
+    L, D = [[None] * n for _ in range(n)], [None] * n
+    for j in range(n):
+        LD = [L[j][k] * D[k] for k in range(j)]  # L_jk D_k
+        D[j] = a[j][j] - sum((LD[k] * L[j][k] for k in range(j)), jnp.zeros_like(a[j][j]))
+        for i in range(j + 1, n):
+            L[i][j] = (a[i][j] - sum((L[i][k] * LD[k] for k in range(j)), jnp.zeros_like(a[i][j]))) / D[j]
+    y = list(jnp.unstack(b, axis=-1))
+    for i in range(n):  # L y = b
+        for k in range(i):
+            y[i] = y[i] - L[i][k] * y[k]
+    x = [y[i] / D[i] for i in range(n)]
+    for i in reversed(range(n)):  # Lᵀ x = D⁻¹ y
+        for k in range(i + 1, n):
+            x[i] = x[i] - L[k][i] * x[k]
+    return jnp.stack(x, axis=-1)

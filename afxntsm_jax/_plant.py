@@ -8,7 +8,6 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from ._checks import positive, array_field
-from ._elementary import sincos
 from ._numerics import solve_small
 
 
@@ -46,11 +45,9 @@ class TwoLinkArm(eqx.Module):
 
     @staticmethod
     def trig(q):
-        """(sin q1, cos q1, sin q2, cos q2, sin(q1 + q2), cos(q1 + q2)) from one `sincos` of q.
-
-        M, C, G and P all call it; XLA merges the identical calls (also those of the
-        nominal model, evaluated at the same q), so a right-hand side costs one sincos."""
-        s, c = sincos(q)
+        """(sin q1, cos q1, sin q2, cos q2, sin(q1 + q2), cos(q1 + q2)) from sin q and cos q
+        (M, C, G and P all call it; XLA merges the identical calls)."""
+        s, c = jnp.sin(q), jnp.cos(q)
         (s1, s2), (c1, c2) = _joints(s), _joints(c)
         return s1, c1, s2, c2, s1 * c2 + c1 * s2, c1 * c2 - s1 * s2
 
@@ -107,6 +104,10 @@ class TwoLinkArm(eqx.Module):
         """Total energy ½ q̇ᵀ M q̇ + P(q), J."""
         kin = 0.5 * jnp.einsum("...i,...ij,...j->...", dq, self.M(q), dq)
         return kin + self.potential_energy(q)
+
+    def inverse_dynamics(self, q, dq, ddq):
+        """τ = C(q, q̇) q̇ + G(q) + M(q) q̈ (eq. 1), shape (..., n)."""
+        return self.Cqdot(q, dq) + self.G(q) + (self.M(q) @ ddq[..., None])[..., 0]
 
     def forward_dynamics(self, q, dq, tau):
         """q̈ = M(q)⁻¹ (τ − C(q, q̇) q̇ − G(q)) (eq. 1)."""

@@ -55,7 +55,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._checks import check, is_concrete
-from ._elementary import sincos
 from ._numerics import solve_small
 
 JOINT_TYPES = ("revolute", "prismatic")
@@ -219,7 +218,7 @@ class RigidBodyArm(eqx.Module):
         from the joint poses Rᵢ = Eᵢ Rot(aᵢ, qᵢ) (Rodrigues: 1 + sin q [a]× + (1 − cos q) [a]×²)
         and pᵢ = tᵢ + Eᵢ aᵢ qᵢ (the motion factor of the other joint type is masked out)."""
         rev, pri = self._mask("revolute"), self._mask("prismatic")
-        s, c = sincos(q)
+        s, c = jnp.sin(q), jnp.cos(q)
         E, K = self.joint_rotation, _skew(self.axis)
         EK = _mm(E, K)
         R = E + (s * rev)[..., None, None] * EK + ((1 - c) * rev)[..., None, None] * _mm(EK, K)

@@ -26,7 +26,7 @@ from ._actuation import check_sampling
 from ._checks import check, check_admissible
 from ._closed_loop import ClosedLoop, Outputs
 from ._rk4 import RK4
-from ._scalarize import scalarize, split_entries
+from ._fast import scalarize, split_entries
 
 #: Per-trajectory status codes.
 STATUS = ("ok", "diverged", "non-finite", "solver failure")

@@ -10,6 +10,8 @@ import importlib
 import os
 import sys
 
+from ._fast import CODEGEN_FLAGS, configure_xla_cpu  # noqa: F401  (re-exported: benchmarks, tests)
+
 #: Subcommand name → module in afxntsm_jax.commands exposing add_parser(sub) and run(args).
 COMMANDS = {
     "simulate": "simulate",
@@ -34,36 +36,6 @@ def build_parser() -> argparse.ArgumentParser:
     for name, module in COMMANDS.items():
         importlib.import_module(f"afxntsm_jax.commands.{module}").add_parser(sub)
     return parser
-
-
-#: XLA CPU code-generation flags of the CLI (and of the tests, so that in-process runs are
-#: bitwise comparable with CLI subprocesses), measured by benchmarks/throughput.py:
-#: - 512-bit vectors where the CPU has them (LLVM otherwise stops at 256; the batched closed
-#:   loop is 1.3–1.9× faster in float64 with them);
-#: - every while loop (the time-stepping `lax.scan`) whose iteration touches < 1 GiB compiled
-#:   as one kernel (XLA's small-while-loop hoisting, default threshold 1 KiB): the thunk
-#:   runtime otherwise dispatches each of the step's hundreds of fused loops separately, at
-#:   0.25–0.85 µs apiece, which bound the B = 64 gradient (3.3× faster with it).
-CODEGEN_FLAGS = {
-    "xla_cpu_prefer_vector_width": "512",
-    "xla_backend_extra_options": f"xla_cpu_small_while_loop_byte_threshold={2**30}",
-}
-
-
-def configure_xla_cpu(one_device_per_core: bool = True):
-    """Sets `CODEGEN_FLAGS` and, by default, one XLA CPU device per core (so batched
-    commands shard over all of them) in XLA_FLAGS.
-
-    Must run before JAX starts its backend; leaves any flag already in XLA_FLAGS alone.
-    """
-    flags = os.environ.get("XLA_FLAGS", "")
-    wanted = dict(CODEGEN_FLAGS)
-    if one_device_per_core:
-        wanted["xla_force_host_platform_device_count"] = str(os.cpu_count() or 1)
-    for name, value in wanted.items():
-        if name not in flags:
-            flags += f" --{name}={value}"
-    os.environ["XLA_FLAGS"] = flags.strip()
 
 
 def run() -> int:

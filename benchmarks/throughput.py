@@ -39,6 +39,7 @@ import numpy as np  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 import afxntsm_jax as afx  # noqa: E402
+from afxntsm_jax._fast import batch_vmap  # noqa: E402
 from tuning import TUNED  # noqa: E402
 
 from . import numpy_closed_loop as npcl  # noqa: E402
@@ -85,6 +86,21 @@ def timed(fn, repeat=1):
         out = fn()
         best = min(best, time.perf_counter() - t)
     return first, best, out, compiled
+
+
+def robot_workloads(B, seed=0):
+    """(key, batched system, q0s): 2-DOF AFONTSM (Case 2's loop), a 6-link planar arm and the 6-DOF
+    URDF arm (examples/robots/ur5.toml), each AFxNTSM unless named, q0 within ±0.05 rad."""
+    rng = np.random.default_rng(seed)
+    robots = os.path.join(os.path.dirname(__file__), "..", "examples", "robots")
+    problems = {"afontsm": afx.paper_problem("paper2").replace({"controller.name": "afontsm"}),
+                "planar6": afx.Problem.from_dict({"robot": {"model": "planar", "links": 6}}),
+                "urdf6": afx.load_problem(os.path.join(robots, "ur5.toml"))}
+    for key, p in problems.items():
+        inputs = afx.sample_inputs(p.scenarios(), B, seed)
+        inputs.update(q0=np.asarray(p.initial["q0"]) + rng.uniform(-0.05, 0.05, (B, p.n)), dq0=np.zeros((B, p.n)))
+        system, q0s, _ = afx.scenario_systems(inputs, p.controller["name"], p.system())
+        yield key, system, q0s
 
 
 def scipy_single(q0, t_f, t1, dt):
@@ -150,6 +166,14 @@ def main(argv=None):
             log(f"jax {name} B={B}: first {first:.2f} s (compile {compiled:.2f} s), warm {warm:.3f} s, "
                 f"{B * N / warm:.3g} traj-steps/s")
 
+    # --- other robots and controllers (issue 18): B = 4096, f64 -----------------------------------
+    for key, system, q0s in robot_workloads(4096):
+        first, warm, _, compiled = timed(lambda: afx.simulate_batch(system, q0s, jnp.zeros_like(q0s), opts,
+                                                                    system_axis=0), repeat=2)
+        sps[f"jax_f64_B4096_{key}"] = 4096 * N / warm
+        compile_s[f"forward_{key}"] = compiled
+        log(f"jax f64 B=4096 {key}: compile {compiled:.1f} s, warm {warm:.3f} s, {4096 * N / warm:.3g} traj-steps/s")
+
     # --- NumPy RK4 vectorised over the batch ------------------------------------------------------
     q0, dq0, t_f = workload(4096)
     n_np = min(N, 1000)  # NumPy's cost per step is constant: time 1 s of simulated time
@@ -169,7 +193,7 @@ def main(argv=None):
     def loss(gains, opts):
         ctrl = eqx.tree_at(lambda c: tuple(getattr(c, k) for k in names), sys0.controller, tuple(gains))
         s = eqx.tree_at(lambda s: s.controller, sys0, ctrl)
-        m, _, _ = jax.vmap(lambda q, tf: afx.rollout(eqx.tree_at(lambda s: s.fault.t_f, s, tf), q, jnp.zeros(2), opts))(
+        m, _, _ = batch_vmap(lambda q, tf: afx.rollout(eqx.tree_at(lambda s: s.fault.t_f, s, tf), q, jnp.zeros(2), opts))(
             jnp.asarray(q0), jnp.asarray(t_f))
         return jnp.mean(m.rms)
 
@@ -195,6 +219,25 @@ def main(argv=None):
     res["grad_agreement"] = gap
     res["grad_adjoint"] = "reverse mode through lax.scan of the scalarised RK4 step, one jax.checkpoint per step"
 
+    # --- gradient through the 6-DOF URDF loop (B = 64, the 11 gains), batch-minor, as the forward pass ---
+    _, system, q0s = next(w for w in robot_workloads(64) if w[0] == "urdf6")
+    o = dataclasses.replace(opts, t1=min(t1, 1.0))
+
+    def urdf_loss(gains):
+        s = eqx.tree_at(lambda s: tuple(getattr(s.controller, k) for k in names), system,
+                        tuple(jnp.broadcast_to(g, (64,)) for g in gains))
+        m, _, _ = batch_vmap(lambda s, q: afx.rollout(s, q, jnp.zeros_like(q), o))(s, q0s)
+        return jnp.mean(m.rms)
+
+    ugains = [jnp.asarray(getattr(system.controller, k)[0]) for k in names]
+    fwd, grad = jax.jit(urdf_loss), jax.jit(jax.grad(urdf_loss))
+    _, f_warm, _, f_compiled = timed(lambda: jax.block_until_ready(fwd(ugains)), repeat=3)
+    _, g_warm, _, g_compiled = timed(lambda: jax.block_until_ready(grad(ugains)), repeat=3)
+    res["grad_over_forward_urdf6"] = g_warm / f_warm
+    compile_s["grad_urdf6"] = g_compiled
+    log(f"grad B=64 urdf6 (T = {o.t1} s): forward {f_warm:.3f} s, grad {g_warm:.3f} s, ratio {g_warm / f_warm:.2f}, "
+        f"compile {f_compiled:.1f} / {g_compiled:.1f} s")
+
     res["traj_steps_per_s"] = sps
     res["ratio_jax_f64_vs_numpy"] = sps["jax_f64_B4096"] / sps["numpy_f64_B4096"]
     res["ratio_jax_f32_vs_numpy"] = sps["jax_f32_B4096"] / sps["numpy_f64_B4096"]
@@ -209,7 +252,7 @@ def main(argv=None):
         for k, v in sps.items():
             print(f"| {k} traj-steps/s | {v:.3g} |")
         for k in ("ratio_jax_f64_vs_numpy", "ratio_jax_f32_vs_numpy", "ratio_single_vs_scipy", "grad_over_forward",
-                  "grad_array_over_forward"):
+                  "grad_array_over_forward", "grad_over_forward_urdf6"):
             print(f"| {k} | {res[k]:.2f} |")
         print(f"| compile forward / grad (s) | {compile_s['forward']:.1f} / {compile_s['grad']:.1f} |")
         print(f"| peak RSS (MB) | {res['peak_rss_mb']:.0f} |")

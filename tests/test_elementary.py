@@ -1,11 +1,11 @@
-"""Vectorisable sin/cos, exp, log (afxntsm_jax._elementary) against libm, in value and derivative."""
+"""Vectorisable sin/cos, exp, log (afxntsm_jax._fast._elementary) against libm, in value and derivative."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from afxntsm_jax._elementary import exp, log, sincos
+from afxntsm_jax._fast._elementary import exp, log, sincos
 
 from conftest import assert_allclose
 

@@ -1,11 +1,11 @@
-"""scalarize: the same function, re-emitted entry by entry (afxntsm_jax._scalarize)."""
+"""scalarize: the same function, re-emitted entry by entry (afxntsm_jax._fast._scalarize)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from afxntsm_jax._elementary import exp, sincos
-from afxntsm_jax._scalarize import scalarize, split_entries
+from afxntsm_jax._fast._elementary import exp, sincos
+from afxntsm_jax._fast._scalarize import scalarize, split_entries
 
 from conftest import assert_allclose
 

@@ -1,0 +1,48 @@
+"""The fast path: every speed device of the simulator, behind `batch_vmap` (issues 7, 18).
+
+The physics modules are plain `jax.numpy`; a batch of closed loops is made fast here, by
+transformations of their traced programs, without changing what they compute:
+
+- `batch_minor_vmap` (`_batch_minor`): the batch on the last axis of every array, so that
+  XLA's fused loops run over the batch in SIMD whatever the number of joints;
+- `scalarize` (`_scalarize`): a small system's step re-emitted entry by entry (each entry one
+  batch vector), for systems of up to `scalarize`'s ``max_ops`` scalar operations;
+- `_elementary`: sin, cos, exp and log as vectorisable polynomials, substituted for XLA's own
+  by both transformations;
+- `configure_xla_cpu` (`_xla`): the XLA CPU code-generation flags, set before JAX starts.
+
+`batch_vmap` is the one entry point of the simulator (`simulate_batch`); ``jax.vmap`` of the
+same function is the reference it is tested against (tests/test_fast.py).
+"""
+
+import jax
+
+from ._batch_minor import batch_minor_vmap
+from ._elementary import exp, log, sincos
+from ._scalarize import scalar_op_count, scalarize, split_entries
+from ._xla import CODEGEN_FLAGS, configure_xla_cpu
+
+#: Members per device from which `simulate_batch` scalarises the step by default (SimOptions.scalarize):
+#: 2.5× faster from 8 members (T = 1 s: 1.7 vs 4.4 ms); at 1 member as fast, at twice the compile time.
+SCALARIZE_MIN_BATCH = 8
+#: Members per device run at once: larger chunks are run in blocks of this size, whose working
+#: set stays in the core's cache (B = 4096 on two devices: 1.4–1.6× faster in blocks of 512).
+BLOCK_PER_DEVICE = 512
+
+
+#: Members per device from which the batch is held batch-minor. Below, XLA's CPU backend unrolls
+#: every fused loop over the batch completely (UR5 closed loop: 80–90 s of compilation at 6 or 16
+#: members, 12 s at 32), so `jax.vmap` is used instead.
+BATCH_MINOR_MIN = 32
+
+
+def batch_vmap(f, in_axes=0, *, per_device: int | None = None):
+    """``jax.vmap(f, in_axes)`` as the simulator runs it: batch-minor (`batch_minor_vmap`) when
+    each device holds at least `BATCH_MINOR_MIN` members (``per_device``; None: assume so)."""
+    if per_device is not None and per_device < BATCH_MINOR_MIN:
+        return jax.vmap(f, in_axes)
+    return batch_minor_vmap(f, in_axes)
+
+
+__all__ = ["BATCH_MINOR_MIN", "BLOCK_PER_DEVICE", "CODEGEN_FLAGS", "SCALARIZE_MIN_BATCH", "batch_minor_vmap", "batch_vmap",
+           "configure_xla_cpu", "exp", "log", "scalar_op_count", "scalarize", "sincos", "split_entries"]

@@ -1,0 +1,414 @@
+"""Batch-minor vmap: ``f`` mapped over a batch held on the *last* axis of every array (issue 18).
+
+`jax.vmap` puts the batch on a leading axis, so that the closed loop of an n-joint arm works
+on (B, n, 3, 3) arrays whose minor axis is 3: XLA on CPU cannot vectorise those loops. Here
+``f`` is traced once to a jaxpr and re-emitted with every batched value of shape S + (B,):
+element-wise primitives run unchanged on the broadcast operands, primitives whose parameters
+name axes of S (reductions, cumulative sums, concatenation, unstack, …) keep them, shape-
+carrying ones (broadcast, reshape, slice, transpose, pad) get the batch axis appended, and
+`dot_general` becomes products and sums over its contracting axes; sin, cos, exp and log become
+the vectorisable polynomials of `_elementary` (XLA's are scalar library calls on CPU). Every fused loop then runs
+over the batch, contiguous, in SIMD; the program has the size of ``f``'s jaxpr whatever n is.
+Loops (`scan`, `while` with an unbatched predicate), checkpoints and custom JVP rules are kept
+as such, with interpreted bodies; any other primitive runs under `jax.vmap` with the batch
+axis moved to the front and back (correct, only not batch-minor).
+
+The same operations in the same order as ``f`` (a `dot_general` sums left to right), so the
+results agree with ``jax.vmap(f)`` to rounding.
+"""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+from jax.extend import core
+
+from ._elementary import exp, log, sincos
+
+#: Primitives applied entry-wise: operands broadcast to the output's shape + (B,).
+_ELEMENTWISE = {
+    "abs", "add_any", "acos", "acosh", "add", "and", "asin", "asinh", "atan", "atan2", "atanh", "bitcast_convert_type",
+    "cbrt", "ceil", "clamp", "convert_element_type", "copy", "copy_p", "cos", "cosh", "div", "eq", "erf",
+    "erf_inv", "erfc", "exp", "exp2", "expm1", "floor", "ge", "gt", "imag", "integer_pow", "is_finite", "le",
+    "lgamma", "digamma", "log", "log1p", "logistic", "lt", "max", "min", "mul", "ne", "neg", "nextafter",
+    "not", "or", "pow", "population_count", "real", "reduce_precision", "rem", "round", "rsqrt", "select_n",
+    "shift_left", "shift_right_arithmetic", "shift_right_logical", "sign", "sin", "sinh", "sqrt", "square",
+    "stop_gradient", "sub", "tan", "tanh", "xor",
+}
+#: Primitives whose parameters name axes of the unbatched operands (all operands batched).
+_SAME_PARAMS = {
+    "reduce_sum", "reduce_max", "reduce_min", "reduce_prod", "reduce_and", "reduce_or", "reduce_xor",
+    "argmax", "argmin", "cumsum", "cumprod", "cummax", "cummin", "cumlogsumexp", "rev", "concatenate",
+    "unstack", "stack", "squeeze", "split", "sort",
+}
+_IDENTITY = {"device_put", "optimization_barrier", "sharding_constraint"}
+_INLINE = {"jit", "pjit", "closed_call", "core_call"}
+
+
+class _Batched:
+    """Marks an array whose last axis is the batch."""
+
+    __slots__ = ("x",)
+
+    def __init__(self, x):
+        self.x = x
+
+
+def _is_b(v):
+    return isinstance(v, _Batched)
+
+
+def _raw(v):
+    return v.x if _is_b(v) else v
+
+
+def _to_batched(v, shape, B):
+    """v (batched or not) as an array of shape ``shape`` + (B,). Its own shape (without the batch)
+    is ``shape``, () or of ``shape``'s rank with 1s (the implicit broadcasting of element-wise ops)."""
+    shape = tuple(shape)
+    x = v.x if _is_b(v) else jnp.asarray(v)
+    own = x.shape[:-1] if _is_b(v) else x.shape
+    if _is_b(v) and own == shape:
+        return x
+    dims = tuple(range(len(shape))) if len(own) == len(shape) else ()
+    return lax.broadcast_in_dim(x, shape + (B,), dims + ((len(shape),) if _is_b(v) else ()))
+
+
+def _bind(eqn, args, as_list=False):
+    """The equation's primitive applied to ``args`` (as `jax.core.eval_jaxpr` does)."""
+    out = eqn.primitive.bind(*args, **eqn.primitive.get_bind_params(eqn.params))
+    return (out if eqn.primitive.multiple_results else [out]) if as_list else out
+
+
+#: Element-wise primitives replaced by vectorisable implementations (`_elementary`; floating point).
+_SUBSTITUTE = {"sin": lambda x: sincos(x)[0], "cos": lambda x: sincos(x)[1], "exp": exp, "log": log}
+
+
+def _elementwise(eqn, ins, B):
+    if not any(map(_is_b, ins)):
+        return None
+    shape = eqn.outvars[0].aval.shape
+    sub = _SUBSTITUTE.get(eqn.primitive.name)
+    if sub is not None and not eqn.params.get("accuracy"):
+        return [_Batched(sub(_to_batched(ins[0], shape, B)))]
+    return [_Batched(_bind(eqn, [_to_batched(v, shape, B) for v in ins]))]
+
+
+def _same_params(eqn, ins, B):
+    if not any(map(_is_b, ins)):
+        return None
+    xs = [_to_batched(v, var.aval.shape, B) for v, var in zip(ins, eqn.invars)]
+    return [_Batched(o) for o in _bind(eqn, xs, True)]
+
+
+def _broadcast_in_dim(eqn, ins, B):
+    (x,), p = ins, eqn.params
+    if not _is_b(x):
+        return None
+    shape = tuple(p["shape"])
+    return [_Batched(lax.broadcast_in_dim(x.x, shape + (B,), tuple(p["broadcast_dimensions"]) + (len(shape),)))]
+
+
+def _reshape(eqn, ins, B):
+    if not _is_b(ins[0]):
+        return None
+    return [_Batched(jnp.reshape(ins[0].x, tuple(eqn.outvars[0].aval.shape) + (B,)))]
+
+
+def _transpose(eqn, ins, B):
+    (x,) = ins
+    if not _is_b(x):
+        return None
+    perm = tuple(eqn.params["permutation"])
+    return [_Batched(lax.transpose(x.x, perm + (len(perm),)))]
+
+
+def _slice(eqn, ins, B):
+    (x,), p = ins, eqn.params
+    if not _is_b(x):
+        return None
+    strides = p["strides"] or (1,) * len(p["start_indices"])
+    return [_Batched(lax.slice(x.x, tuple(p["start_indices"]) + (0,), tuple(p["limit_indices"]) + (B,),
+                               tuple(strides) + (1,)))]
+
+
+def _pad(eqn, ins, B):
+    x, value = ins
+    if _is_b(value):
+        return None  # (a batched padding value: fallback)
+    if not _is_b(x):
+        return None
+    return [_Batched(lax.pad(x.x, value, tuple(eqn.params["padding_config"]) + ((0, 0, 0),)))]
+
+
+def _dot_general(eqn, ins, B):
+    """Σ over the contracting axes of broadcast products (the small contractions of a step)."""
+    lhs, rhs = ins
+    if not (_is_b(lhs) or _is_b(rhs)):
+        return None
+    (lc, rc), (lb, rb) = eqn.params["dimension_numbers"]
+    la, ra = eqn.invars[0].aval, eqn.invars[1].aval
+    L, R = _to_batched(lhs, la.shape, B), _to_batched(rhs, ra.shape, B)
+    lf = [d for d in range(la.ndim) if d not in (*lc, *lb)]
+    rf = [d for d in range(ra.ndim) if d not in (*rc, *rb)]
+    nb, nl, nr, nc = len(lb), len(lf), len(rf), len(lc)
+    L = lax.transpose(L, (*lb, *lf, *lc, la.ndim))  # (b, lf, c, B)
+    R = lax.transpose(R, (*rb, *rf, *rc, ra.ndim))  # (b, rf, c, B)
+    L = lax.expand_dims(L, tuple(range(nb + nl, nb + nl + nr)))  # (b, lf, 1…, c, B)
+    R = lax.expand_dims(R, tuple(range(nb, nb + nl)))  # (b, 1…, rf, c, B)
+    dtype = eqn.outvars[0].aval.dtype
+    prod = L * R
+    if nc:
+        prod = jnp.sum(prod, axis=tuple(range(nb + nl + nr, nb + nl + nr + nc)))
+    return [_Batched(prod.astype(dtype))]
+
+
+def _dynamic_slice(eqn, ins, B):
+    x, *idx = ins
+    if any(map(_is_b, idx)) or not _is_b(x):
+        return None
+    sizes = tuple(eqn.params["slice_sizes"]) + (B,)
+    return [_Batched(lax.dynamic_slice(x.x, [*idx, 0], sizes))]
+
+
+def _dynamic_update_slice(eqn, ins, B):
+    x, upd, *idx = ins
+    if any(map(_is_b, idx)) or not (_is_b(x) or _is_b(upd)):
+        return None
+    X = _to_batched(x, eqn.invars[0].aval.shape, B)
+    U = _to_batched(upd, eqn.invars[1].aval.shape, B)
+    return [_Batched(lax.dynamic_update_slice(X, U, [*idx, 0]))]
+
+
+_RULES = {
+    "broadcast_in_dim": _broadcast_in_dim, "reshape": _reshape, "transpose": _transpose, "slice": _slice,
+    "pad": _pad, "dot_general": _dot_general, "dynamic_slice": _dynamic_slice,
+    "dynamic_update_slice": _dynamic_update_slice,
+}
+
+
+def _vmapped(eqn, ins, B):
+    """Any primitive: `jax.vmap` of it, batch axis moved to the front and back."""
+    flags = [_is_b(v) for v in ins]
+    if not any(flags):
+        return None
+    args = [jnp.moveaxis(v.x, -1, 0) if f else v for v, f in zip(ins, flags)]
+
+    def one(*a):
+        return _bind(eqn, a, True)
+
+    outs = jax.vmap(one, in_axes=[0 if f else None for f in flags], out_axes=-1, axis_size=B)(*args)
+    return [_Batched(o) for o in outs]
+
+
+def _closed(j):
+    if isinstance(j, core.ClosedJaxpr):
+        return j.jaxpr, j.consts
+    return j, ()
+
+
+def _loop_flags(body_jaxpr, consts, n_const, n_carry, in_flags, B):
+    """Batched flags of a loop carry: the least fixed point containing ``in_flags`` (as vmap)."""
+    carry = list(in_flags[n_const:n_const + n_carry])
+    avals = [v.aval for v in body_jaxpr.invars]
+    while not all(carry):
+        flags = []
+
+        def probe():
+            ins = [_Batched(jnp.zeros(tuple(a.shape) + (B,), a.dtype)) if f else jnp.zeros(a.shape, a.dtype)
+                   for a, f in zip(avals, in_flags[:n_const] + carry + in_flags[n_const + n_carry:])]
+            flags[:] = [_is_b(o) for o in _eval(body_jaxpr, consts, ins, B)]
+            return 0
+
+        jax.eval_shape(probe)
+        new = [a or b for a, b in zip(carry, flags[:n_carry])]
+        if new == carry:
+            break
+        carry = new
+    return carry
+
+
+def _scan(eqn, ins, B):
+    p = eqn.params
+    flags = [_is_b(v) for v in ins]
+    if not any(flags):
+        return None
+    jaxpr, jconsts = _closed(p["jaxpr"])
+    nc, nk = p["num_consts"], p["num_carry"]
+    carry_flags = _loop_flags(jaxpr, jconsts, nc, nk, flags, B)
+    consts, init, xs = ins[:nc], ins[nc:nc + nk], ins[nc + nk:]
+    init = [_to_batched(v, var.aval.shape, B) if f else v
+            for v, var, f in zip(init, eqn.invars[nc:nc + nk], carry_flags)]
+    xs_flags = flags[nc + nk:]
+    xs = [_raw(v) for v in xs]
+    y_flags = []
+
+    def body(carry, x):
+        c_in = [_Batched(c) if f else c for c, f in zip(carry, carry_flags)]
+        x_in = [_Batched(v) if f else v for v, f in zip(x, xs_flags)]
+        outs = _eval(jaxpr, jconsts, list(consts) + c_in + x_in, B)
+        c_out = [_to_batched(o, var.aval.shape, B) if f else o
+                 for o, var, f in zip(outs[:nk], jaxpr.outvars[:nk], carry_flags)]
+        y_flags[:] = [_is_b(o) for o in outs[nk:]]
+        return c_out, [_raw(o) for o in outs[nk:]]
+
+    carry, ys = lax.scan(body, [_raw(v) for v in init], xs, length=p["length"], reverse=p["reverse"],
+                         unroll=p["unroll"])
+    return ([_Batched(c) if f else c for c, f in zip(carry, carry_flags)]
+            + [_Batched(y) if f else y for y, f in zip(ys, y_flags)])
+
+
+def _while(eqn, ins, B):
+    p = eqn.params
+    flags = [_is_b(v) for v in ins]
+    if not any(flags):
+        return None
+    cj, cconsts = _closed(p["cond_jaxpr"])
+    bj, bconsts = _closed(p["body_jaxpr"])
+    nc, nb = p["cond_nconsts"], p["body_nconsts"]
+    c_consts, b_consts, init = ins[:nc], ins[nc:nc + nb], ins[nc + nb:]
+    nk = len(init)
+    carry_flags = _loop_flags(bj, bconsts, nb, nk, flags[nc:], B)
+    avals = [v.aval for v in eqn.invars[nc + nb:]]
+    wrap = lambda cs: [_Batched(c) if f else c for c, f in zip(cs, carry_flags)]  # noqa: E731
+    pred_batched = []
+
+    def cond(carry):
+        (pred,) = _eval(cj, cconsts, list(c_consts) + wrap(carry), B)
+        pred_batched.append(_is_b(pred))
+        return _raw(pred) if not _is_b(pred) else jnp.any(pred.x)
+
+    def body(carry):
+        outs = _eval(bj, bconsts, list(b_consts) + wrap(carry), B)
+        return [_to_batched(o, a.shape, B) if f else o for o, a, f in zip(outs, avals, carry_flags)]
+
+    jax.eval_shape(lambda: cond([jnp.zeros(tuple(a.shape) + ((B,) if f else ()), a.dtype)
+                                 for a, f in zip(avals, carry_flags)]))
+    if pred_batched[-1]:  # a per-member trip count: vmap's semantics
+        return _vmapped(eqn, ins, B)
+    init = [_to_batched(v, a.shape, B) if f else v for v, a, f in zip(init, avals, carry_flags)]
+    return wrap(lax.while_loop(cond, body, [_raw(v) for v in init]))
+
+
+def _checkpoint(eqn, ins, B):
+    """`jax.checkpoint` kept, around the interpreted body (so reverse mode still recomputes)."""
+    p = eqn.params
+    flags = [_is_b(v) for v in ins]
+    if not any(flags):
+        return None
+    jaxpr, consts = _closed(p["jaxpr"])
+    out_flags = []
+
+    def fn(*xs):
+        outs = _eval(jaxpr, consts, [_Batched(x) if f else x for x, f in zip(xs, flags)], B)
+        out_flags[:] = [_is_b(o) for o in outs]
+        return [_raw(o) for o in outs]
+
+    outs = jax.checkpoint(fn, prevent_cse=p["prevent_cse"], policy=p["policy"])(*map(_raw, ins))
+    return [_Batched(o) if f else o for o, f in zip(outs, out_flags)]
+
+
+def _custom_jvp_call(eqn, ins, B):
+    """A `jax.custom_jvp` function kept as one (every operand batched), its rule interpreted too."""
+    if not any(map(_is_b, ins)):
+        return None
+    p = eqn.params
+    call, nc, jvp_fun = p["call_jaxpr"], p["num_consts"], p["jvp_jaxpr_fun"]
+    xs = [_to_batched(v, var.aval.shape, B) for v, var in zip(ins, eqn.invars)]
+    out_shapes = [v.aval.shape for v in eqn.outvars]
+    batched = lambda vals, shapes: [_to_batched(v, s, B) for v, s in zip(vals, shapes)]  # noqa: E731
+
+    @jax.custom_jvp
+    def f(*xs):
+        return batched(_eval(call.jaxpr, call.consts, [_Batched(x) for x in xs], B), out_shapes)
+
+    @f.defjvp
+    def f_jvp(primals, tangents):
+        jvp_jaxpr, consts, out_zeros = jvp_fun.call_wrapped(*[False] * (len(ins) - nc))
+        args = [_Batched(x) for x in primals[nc:]] + [_Batched(t) for t in tangents[nc:]]
+        outs = _eval(jvp_jaxpr, consts, args, B)
+        primal, nonzero = batched(outs[:len(out_zeros)], out_shapes), iter(outs[len(out_zeros):])
+        tangent = [jnp.zeros_like(o) if z else _to_batched(next(nonzero), s, B)
+                   for o, z, s in zip(primal, out_zeros, out_shapes)]
+        return primal, tangent
+
+    return [_Batched(o) for o in f(*xs)]
+
+
+def _custom_vjp_call(eqn, ins, B):
+    """A custom VJP's primal, interpreted (its rule is for unbatched operands)."""
+    jaxpr, consts = _closed(eqn.params.get("call_jaxpr") or eqn.params["fun_jaxpr"])
+    return _eval(jaxpr, consts, ins[len(ins) - len(jaxpr.invars):], B)
+
+
+_CONTROL = {"scan": _scan, "while": _while, "remat2": _checkpoint, "checkpoint": _checkpoint,
+            "custom_jvp_call": _custom_jvp_call, "custom_vjp_call": _custom_vjp_call,
+            "custom_vjp_call_jaxpr": _custom_vjp_call}
+
+
+def _eval(jaxpr, consts, args, B):
+    env = {}
+
+    def read(v):
+        return v.val if isinstance(v, core.Literal) else env[v]
+
+    for v, x in zip(jaxpr.constvars, consts):
+        env[v] = x
+    for v, x in zip(jaxpr.invars, args):
+        env[v] = x
+    for eqn in jaxpr.eqns:
+        ins = [read(v) for v in eqn.invars]
+        name = eqn.primitive.name
+        if name in _INLINE:
+            inner, inner_consts = _closed(eqn.params["jaxpr"])
+            outs = _eval(inner, inner_consts, ins, B)
+        elif name in _IDENTITY:
+            outs = ins
+        else:
+            rule = (_CONTROL.get(name) or _RULES.get(name)
+                    or (_elementwise if name in _ELEMENTWISE else None)
+                    or (_same_params if name in _SAME_PARAMS else None) or _vmapped)
+            outs = rule(eqn, ins, B)
+            if outs is None:  # nothing batched: the primitive as it is
+                outs = _bind(eqn, ins, True)
+        for v, o in zip(eqn.outvars, outs):
+            env[v] = o
+    return [read(v) for v in jaxpr.outvars]
+
+
+def batch_minor_vmap(f, in_axes=0, out_axes=0):
+    """``jax.vmap(f, in_axes, out_axes)`` computed with the batch on the last axis (module docstring).
+
+    ``in_axes``: a pytree prefix of the arguments with 0 (batched on the leading axis) or None;
+    outputs carry the batch on ``out_axes`` = 0. Same values as `jax.vmap`, to rounding.
+    """
+    if out_axes != 0:
+        raise ValueError("batch_minor_vmap supports out_axes=0 only")
+
+    @functools.wraps(f)
+    def wrapped(*args):
+        axes = in_axes if isinstance(in_axes, (tuple, list)) else (in_axes,) * len(args)
+        flat, flags = [], []
+        for a, ax in zip(args, axes):
+            leaves = jax.tree_util.tree_leaves(a)
+            ax_leaves = jax.tree_util.tree_leaves(jax.tree_util.tree_map(lambda _: ax, a)) if ax is not None \
+                else [None] * len(leaves)
+            flat += leaves
+            flags += [x is not None for x in ax_leaves]
+        sizes = {np.shape(x)[0] for x, fl in zip(flat, flags) if fl}
+        if len(sizes) != 1:
+            raise ValueError(f"batch_minor_vmap: batched arguments need one leading size, got {sorted(sizes)}")
+        (B,) = sizes
+        treedef = jax.tree_util.tree_structure(args)
+        unb = [jax.ShapeDtypeStruct(np.shape(x)[1:] if fl else np.shape(x), jnp.result_type(x))
+               for x, fl in zip(flat, flags)]
+        closed, out_shape = jax.make_jaxpr(lambda *xs: f(*treedef.unflatten(xs)), return_shape=True)(*unb)
+        ins = [_Batched(jnp.moveaxis(jnp.asarray(x), 0, -1)) if fl else jnp.asarray(x)
+               for x, fl in zip(flat, flags)]
+        outs = _eval(closed.jaxpr, closed.consts, ins, B)
+        outs = [jnp.moveaxis(_to_batched(o, v.aval.shape, B), -1, 0) for o, v in zip(outs, closed.jaxpr.outvars)]
+        return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(out_shape), outs)
+
+    return wrapped

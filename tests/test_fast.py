@@ -1,0 +1,150 @@
+"""The fast path (afxntsm_jax._fast) against its reference, jax.vmap: values and gradients.
+
+Tolerances: a batch-minor program computes the same operations in the same order as the
+vmapped one, except the transcendental substitutions (sin, cos, exp, log within 1 ulp of
+libm, tests/test_elementary.py) and XLA's own fusion choices: 1e-13 relative on small
+functions, 1e-10 on closed-loop metrics (the chattering 1e-6: a rounding difference can flip
+sign(s) for one step), 1e-8 on closed-loop gradients.
+"""
+
+import dataclasses
+import os
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import afxntsm_jax as afx
+from afxntsm_jax._batch import _dedup
+from afxntsm_jax._fast import batch_minor_vmap
+
+from conftest import assert_allclose
+
+ROBOTS = os.path.join(os.path.dirname(__file__), "..", "examples", "robots")
+
+
+def f(A, v, c):
+    """Exercises every rule: element-wise (with scalar and size-1 broadcasting), reductions,
+    cumsum, rev, slice, reshape, transpose, broadcast, concatenate, pad, dot_general (matrix,
+    vector, batch dims), dynamic slices, select, scan (a loop carry that becomes batched), a
+    while loop, a checkpoint, a custom JVP (sincos), and a primitive without a rule (cholesky)."""
+    M = A @ A.T + 3 * jnp.eye(3)
+    L = jnp.linalg.cholesky(M)  # → the vmap fallback
+    w = jnp.einsum("ij,j->i", M, v) + jnp.sum(A * v[:, None], axis=0) + jnp.cumsum(v[::-1])
+    w = jnp.concatenate([w[:2], jnp.pad(w[2:], (1, 0))]).reshape(2, 2).T.reshape(-1)
+    w = jnp.where(w > 0, jnp.sin(w), jnp.exp(-w * w)) * c + jnp.log1p(jnp.abs(w))
+    e = jnp.einsum("bij,bj->bi", jnp.stack([M, M.T]), jnp.stack([v, -v]))
+    s, _ = jax.lax.scan(lambda acc, x: (acc * 0.5 + x * c, None), 0.0, w)  # carry: unbatched, then batched
+    t = jax.lax.fori_loop(0, 3, lambda i, x: x + jnp.cos(x) * 0.1, v)
+    r = jax.checkpoint(lambda x: jnp.tanh(x) ** 2)(t)
+    d = jax.lax.dynamic_slice(w, (1,), (2,)).sum() + jnp.max(L) + jnp.min(e)
+    return {"w": w, "e": e, "s": s, "r": r, "d": d}
+
+
+@pytest.fixture(scope="module")
+def inputs():
+    rng = np.random.default_rng(0)
+    return (jnp.asarray(rng.normal(size=(5, 3, 3))), jnp.asarray(rng.normal(size=(5, 3))),
+            jnp.asarray(rng.uniform(0.5, 1.5, size=5)))
+
+
+@pytest.mark.parametrize("in_axes", [(0, 0, 0), (None, 0, None), (0, None, 0)])
+def test_values_and_gradients_equal_vmap(inputs, in_axes):
+    A, v, c = inputs
+    args = [x if ax == 0 else x[0] for x, ax in zip(inputs, in_axes)]
+    got, want = jax.jit(batch_minor_vmap(f, in_axes))(*args), jax.vmap(f, in_axes)(*args)
+    for key in want:
+        assert got[key].shape == want[key].shape and got[key].dtype == want[key].dtype, key
+        assert_allclose(got[key], want[key], rtol=1e-13, atol=1e-14, err_msg=key)
+
+    def loss(vm):
+        return lambda *a: sum(jnp.sum(x ** 2) for x in jax.tree_util.tree_leaves(vm(f, in_axes)(*a)))
+
+    for a, b in zip(jax.grad(loss(batch_minor_vmap), argnums=(0, 1, 2))(*args),
+                    jax.grad(loss(jax.vmap), argnums=(0, 1, 2))(*args)):
+        assert np.all(np.isfinite(a))
+        assert_allclose(a, b, rtol=1e-12, atol=1e-13)
+
+
+def test_batch_is_the_minor_axis():
+    """Every batched operation acts on arrays whose last axis is the batch: the vmapped matrix
+    product becomes products and sums (no dot_general, no transposes of the batch)."""
+    A = jnp.asarray(np.random.default_rng(1).normal(size=(4, 3, 3)))
+    jaxpr = jax.make_jaxpr(batch_minor_vmap(lambda a: a @ a))(A).jaxpr
+    shapes = [v.aval.shape for e in jaxpr.eqns for v in e.outvars if v.aval.shape]
+    assert "dot_general" not in {e.primitive.name for e in jaxpr.eqns}
+    assert all(s[-1] == 4 for s in shapes[1:-1]), shapes  # (after the move to the last axis, before the move back)
+
+
+def test_private_hooks_named():
+    """The private JAX hooks the fast path relies on, so a JAX upgrade that removes one fails here by name."""
+    from jax._src import xla_bridge
+    from jax.extend import core
+
+    assert callable(xla_bridge.backends_are_initialized)  # configure_xla_cpu's warning
+    assert hasattr(core, "ClosedJaxpr") and hasattr(core, "Literal")  # both interpreters
+    eqn = jax.make_jaxpr(lambda x: afx.numerics.safe_norm(x))(jnp.ones(2)).jaxpr.eqns[0]
+    assert eqn.primitive.get_bind_params(eqn.params) is not None  # batch_minor's _bind
+    from afxntsm_jax._fast import sincos
+
+    cj = jax.make_jaxpr(sincos)(1.0).jaxpr.eqns[0]
+    assert cj.primitive.name == "custom_jvp_call"
+    assert {"call_jaxpr", "jvp_jaxpr_fun", "num_consts"} <= set(cj.params)  # custom_jvp_call rules
+
+
+def test_dedup_passes_equal_leaves_once():
+    """The true arm and the nominal model of a URDF problem share their kinematic arrays."""
+    p = afx.load_problem(os.path.join(ROBOTS, "ur5.toml"))
+    system = p.system()
+    unique, index, _ = _dedup(system)
+    leaves = jax.tree_util.tree_leaves(eqx.filter(system, eqx.is_array))
+    assert len(index) == len(leaves) and len(unique) < len(leaves)
+    for x, i in zip(leaves, index):
+        assert np.array_equal(np.asarray(x), np.asarray(unique[i]))
+    where = lambda leaf: next(k for k, x in enumerate(leaves) if x is leaf)  # noqa: E731
+    assert index[where(system.plant.axis)] == index[where(system.nominal.axis)]
+    assert index[where(system.plant.mass)] != index[where(system.nominal.mass)]  # (mass_ratio 1.25)
+
+
+def _batch(problem, B, controller=None):
+    rng = np.random.default_rng(3)
+    if controller is not None:
+        problem = problem.replace({"controller.name": controller})
+    q0 = np.asarray(problem.initial["q0"]) + rng.uniform(-0.05, 0.05, (B, problem.n))
+    inputs = afx.sample_inputs(problem.scenarios(), B, 0)
+    inputs.update(q0=q0, dq0=np.zeros_like(q0))
+    return afx.scenario_systems(inputs, problem.controller["name"], problem.system())
+
+
+@pytest.mark.parametrize("case", ["ur5", pytest.param("planar3_afontsm", marks=pytest.mark.slow)])
+def test_simulate_batch_equals_vmap_of_rollout(case):
+    """simulate_batch (batch-minor, equal leaves deduplicated) against jax.vmap(rollout) — metrics
+    and the gradient of the mean RMS w.r.t. the gains θ1, γ1 and q0 — on a URDF arm (AFxNTSM) and a
+    3-link planar arm (AFONTSM: the fractional filter states)."""
+    if case == "ur5":
+        p, ctl, names = afx.load_problem(os.path.join(ROBOTS, "ur5.toml")), None, ("theta1", "gamma1")
+    else:
+        p = afx.Problem.from_dict({"robot": {"model": "planar", "links": 3}})
+        ctl, names = "afontsm", ("k1", "k_s")
+    system, q0, dq0 = _batch(p, 32, ctl)  # (32 members: batch-minor, `BATCH_MINOR_MIN`)
+    opts = dataclasses.replace(p.options(t1=0.05), scalarize=False)
+    got = afx.simulate_batch(system, q0, dq0, opts, system_axis=0)
+    m, status, _ = jax.jit(jax.vmap(lambda s, a, b: afx.rollout(s, a, b, opts)))(system, q0, dq0)
+    assert np.all(got.status == 0) and np.all(np.asarray(status) == 0)
+    for name, a, b in zip(afx.Metrics._fields, got.metrics, m):
+        assert_allclose(a, b, rtol=1e-6 if name == "chattering" else 1e-10, atol=1e-13, err_msg=name)
+
+    def mean_rms(gains, q0, vm):
+        s = eqx.tree_at(lambda s: tuple(getattr(s.controller, k) for k in names), system,
+                        tuple(jnp.broadcast_to(g, (32,)) for g in gains))
+        m, _, _ = vm(lambda s, a, b: afx.rollout(s, a, b, opts), (0, 0, 0))(s, q0, dq0)
+        return jnp.mean(m.rms)
+
+    gains = tuple(jnp.asarray(getattr(system.controller, k)[0]) for k in names)
+    ga, gb = (jax.jit(jax.grad(lambda g, q, vm=vm: mean_rms(g, q, vm), argnums=(0, 1)))(gains, jnp.asarray(q0))
+              for vm in (batch_minor_vmap, jax.vmap))
+    for a, b in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)):
+        assert np.all(np.isfinite(a)) and np.any(a != 0)
+        assert_allclose(a, b, rtol=1e-8, atol=1e-14)
