@@ -42,38 +42,40 @@ def broadcast_system(system, batch_size: int):
     )
 
 
-def _rollout_batch(system, q0, dq0, opts, system_axis, per_device):
-    def one(s, a, b):
-        metrics, status, _ = rollout(s, a, b, opts)
+@eqx.filter_jit
+def _rollout_batch(batched, shared, index, static, q0, dq0, opts, per_device):
+    """Metrics and status of every member; the system's array leaves are ``batched[j]`` or
+    ``shared[j]`` as ``index`` says (`_unique_leaves`)."""
+
+    def one(b, s, q, dq):
+        leaves = [b[j] if is_batched else s[j] for is_batched, j in index]
+        system = eqx.combine(jax.tree_util.tree_unflatten(static[0], leaves), static[1])
+        metrics, status, _ = rollout(system, q, dq, opts)
         return metrics, status
 
-    return batch_vmap(one, (system_axis, 0, 0), per_device=per_device)(system, q0, dq0)
+    return batch_vmap(one, (0, None, 0, 0), per_device=per_device)(batched, shared, q0, dq0)
 
 
-@eqx.filter_jit
-def _rollout_shared(unique, index, static, q0, dq0, opts, system_axis, per_device):
-    leaves = [unique[i] for i in index]
-    return _rollout_batch(eqx.combine(jax.tree_util.tree_unflatten(static[0], leaves), static[1]), q0, dq0, opts,
-                          system_axis, per_device)
+def _unique_leaves(system, system_axis):
+    """(batched leaves, shared leaves, where each array leaf of ``system`` is, structure).
 
-
-def _dedup(system):
-    """(unique array leaves, the index of each array leaf among them, structure): leaves equal in
-    value — e.g. the kinematic parameters the true arm and the nominal model share — are passed
-    once, so that XLA computes what depends only on them once (common-subexpression elimination)."""
+    Leaves equal in value (the kinematics the true arm and the nominal model share) are passed
+    once: XLA then computes what depends only on them once, not once per model."""
     arrays, rest = eqx.partition(system, eqx.is_array)
     leaves, treedef = jax.tree_util.tree_flatten(arrays)
-    unique, index, seen = [], [], {}
+    out, index, seen = ([], []), [], {}
     for x in leaves:
         h = np.asarray(x)
-        key = (h.shape, h.dtype.str, hash(h.tobytes()))
-        j = next((j for j in seen.get(key, ()) if np.array_equal(np.asarray(unique[j]), h)), None)
+        is_batched = system_axis == 0  # (unbatching leaves equal across members: 2-DOF 30 % slower)
+        key = (is_batched, h.shape, h.dtype.str, hash(h.tobytes()))
+        pool = out[0] if is_batched else out[1]
+        j = next((j for j in seen.get(key, ()) if np.array_equal(np.asarray(pool[j]), h)), None)
         if j is None:
-            j = len(unique)
-            unique.append(x)
+            j = len(pool)
+            pool.append(x)
             seen.setdefault(key, []).append(j)
-        index.append(j)
-    return unique, tuple(index), (treedef, rest)
+        index.append((is_batched, j))
+    return out[0], out[1], tuple(index), (treedef, rest)
 
 
 def _take(tree, sl, pad):
@@ -114,7 +116,7 @@ def simulate_batch(
     chunk), in equal blocks of at most `BLOCK_PER_DEVICE` members per device (cache-sized); a
     chunk of at least `SHARD_MIN_BATCH` members per device is sharded over all local devices.
     The last block is padded, so one compilation serves every block. Array leaves equal in value
-    (the kinematics the true arm and the nominal model share) are passed once (`_dedup`).
+    (the kinematics the true arm and the nominal model share) are passed once (`_unique_leaves`).
     """
     system, q0, dq0 = prepare(system, q0, dq0, dtype, batched=True)
     check_sampling(system.actuation, opts.dt, adaptive=opts.adaptive)
@@ -149,12 +151,10 @@ def simulate_batch(
             sl = slice(i, stop)
             args = (_take(q0, sl, pad), _take(dq0, sl, pad))
             sys_c = _take(system, sl, pad) if system_axis == 0 else system
+        batched, shared, index, static = _unique_leaves(sys_c, system_axis)
         if sharding is not None:
-            args = jax.device_put(args, sharding)
-            if system_axis == 0:
-                sys_c = eqx.combine(jax.device_put(eqx.filter(sys_c, eqx.is_array), sharding), system)
-        unique, index, static = _dedup(sys_c)
-        metrics, status = _rollout_shared(unique, index, static, *args, opts, system_axis, cs // nd)
+            args, batched = jax.device_put((args, batched), sharding)
+        metrics, status = _rollout_batch(batched, shared, index, static, *args, opts, cs // nd)
         keep = stop - i
         chunks.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:keep], (metrics, status)))
     metrics, status = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, 0), *chunks)

@@ -92,7 +92,7 @@ def main(argv=None):
         opts = p.options(t1=t1)
         system, q0, dq0 = batch(p, B)
         first, warm, res, compiled = timed(lambda: afx.simulate_batch(system, q0, dq0, opts, system_axis=0,
-                                                                      chunk_size=B), repeat=3 if B > 1 else 5)
+                                                                      chunk_size=B), repeat=2 if B > 1 else 5)
         key = f"ours_{n}dof_B{B}"
         sps[key], compile_s[key] = B * opts.n_steps / warm, compiled
         print(f"{key}: compile {compiled:.1f} s, warm {warm:.3f} s, {sps[key]:.3g} traj-steps/s, "

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import afxntsm_jax as afx
-from afxntsm_jax._batch import _dedup
+from afxntsm_jax._batch import _unique_leaves
 from afxntsm_jax._fast import batch_minor_vmap
 
 from conftest import assert_allclose
@@ -94,18 +94,27 @@ def test_private_hooks_named():
     assert {"call_jaxpr", "jvp_jaxpr_fun", "num_consts"} <= set(cj.params)  # custom_jvp_call rules
 
 
-def test_dedup_passes_equal_leaves_once():
-    """The true arm and the nominal model of a URDF problem share their kinematic arrays."""
+def test_equal_leaves_passed_once():
+    """The true arm and the nominal model of a URDF problem share their kinematic arrays, alone and
+    in a batch of scenarios."""
     p = afx.load_problem(os.path.join(ROBOTS, "ur5.toml"))
     system = p.system()
-    unique, index, _ = _dedup(system)
+    batched, unique, index, _ = _unique_leaves(system, None)
     leaves = jax.tree_util.tree_leaves(eqx.filter(system, eqx.is_array))
-    assert len(index) == len(leaves) and len(unique) < len(leaves)
-    for x, i in zip(leaves, index):
+    assert batched == [] and len(index) == len(leaves) and len(unique) < len(leaves)
+    for x, (_, i) in zip(leaves, index):
         assert np.array_equal(np.asarray(x), np.asarray(unique[i]))
     where = lambda leaf: next(k for k, x in enumerate(leaves) if x is leaf)  # noqa: E731
     assert index[where(system.plant.axis)] == index[where(system.nominal.axis)]
     assert index[where(system.plant.mass)] != index[where(system.nominal.mass)]  # (mass_ratio 1.25)
+
+    sysB, _, _ = _batch(p, 4)
+    batched, shared, index, _ = _unique_leaves(sysB, 0)
+    leaves = jax.tree_util.tree_leaves(eqx.filter(sysB, eqx.is_array))
+    assert shared == [] and len(batched) < len(leaves)
+    for x, (is_batched, i) in zip(leaves, index):
+        assert is_batched and np.array_equal(np.asarray(batched[i]), np.asarray(x))
+    assert index[where(sysB.plant.axis)] == index[where(sysB.nominal.axis)]
 
 
 def _batch(problem, B, controller=None):
