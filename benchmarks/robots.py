@@ -11,7 +11,7 @@ T = 1 s), float64, q0 spread ±0.05 rad around the problem's. Rows (JSON `traj_s
   the true model, the control torque by Pinocchio's `rnea` on the nominal model (a computed-torque
   law, cheaper than AFxNTSM: this favours the loop), over 1 s of simulated time.
 
-MuJoCo MJX is not measured here (not installed; see the README). Compile times are JAX's trace,
+MuJoCo MJX is not measured here (not installed). Compile times are JAX's trace,
 lowering and compile events of the first call.
 """
 

@@ -130,6 +130,24 @@ def test_against_independent_jacobian_model(n):
         assert_allclose(got["T"][i], 0.5 * dq[i] @ Mr @ dq[i], rtol=1e-12, atol=0)
 
 
+@pytest.mark.parametrize("n", [3, 6])
+def test_closed_forms_equal_the_lagrangian_derivatives(n):
+    """M, C q̇ and G in closed form against autodiff of T and P: M = ∂²T/∂q̇², C q̇ = Ṁ q̇ − ∂T/∂q,
+    G = ∇P, on random link parameters and states, to 1e-12 relative."""
+    rng = np.random.default_rng(10 + n)
+    arm = afx.NLinkArm(m=rng.uniform(0.2, 3, n), l=rng.uniform(0.3, 1.5, n), r=rng.uniform(0.1, 0.9, n),
+                       J=rng.uniform(0.01, 2, n), g=9.81)
+    q, dq = random_states(n, 8, seed=n)
+    for qi, dqi in zip(jnp.asarray(q), jnp.asarray(dq)):
+        M = jax.hessian(arm._kinetic, argnums=1)(qi, jnp.zeros(n))
+        dT = lambda q_, dqi=dqi: jax.grad(arm._kinetic, argnums=1)(q_, dqi)  # noqa: E731
+        Cqdot = jax.jvp(dT, (qi,), (dqi,))[1] - jax.grad(arm._kinetic, argnums=0)(qi, dqi)
+        G = jax.grad(arm._potential)(qi)
+        assert_allclose(arm.M(qi), M, rtol=0, atol=1e-12 * np.abs(M).max())
+        assert_allclose(arm.Cqdot(qi, dqi), Cqdot, rtol=0, atol=1e-12 * np.abs(Cqdot).max())
+        assert_allclose(arm.G(qi), G, rtol=0, atol=1e-12 * np.abs(G).max())
+
+
 @pytest.mark.parametrize("n", [2, 3, 6])
 def test_M_spd_and_Mdot_minus_2C_skew(n):
     q, dq = random_states(n, 16, seed=10 + n)

@@ -68,3 +68,17 @@ def test_realistic_problem_tune_and_settling(capsys, tmp_path):
     assert code == 0, err
     df = pd.read_parquet(tmp_path / "settle" / "settling.parquet")
     assert len(df) == 2 * 16 and set(df["controller"]) == {"fxntsm", "ntsm"}
+
+
+@pytest.mark.slow
+def test_robots_experiment_end_to_end(tmp_path):
+    """experiments.robots on the UR5 over a short horizon: every controller runs, the figure and
+    the table are written."""
+    from experiments import robots
+
+    problem, sols = robots.run_arm("ur5", 0.2)
+    assert set(sols) == set(robots.CONTROLLERS) and all(s.status == "ok" for s in sols.values())
+    path = tmp_path / "ur5.png"
+    robots.figure("ur5", problem, sols, str(path))
+    assert path.stat().st_size > 10_000
+    assert robots.table("ur5", sols).count("\n") == 1 + len(sols)
