@@ -292,13 +292,17 @@ def test_same_seed_identical_and_equal_to_simulate_batch(ref, config):
 
 
 def test_chunk_size_does_not_change_results(ref, config):
-    # The same program: bitwise for most fields; accumulated sums may differ by a few ulps
-    # between vectorisations.
-    same = afx.run_montecarlo(config, N, SEED, ("afxntsm",), dataclasses.replace(OPTS, scalarize=False), chunk_size=N)
-    _same(ref, same, rtol=1e-12, atol=1e-12)
-    # By default a chunk of 60 (≥ SCALARIZE_MIN_BATCH per device) runs the scalarised step, the
-    # reference's chunks of 5 the array program: equal to rounding, which the sign(s) switching
-    # amplifies in the chattering (measured: energy 7e-10, chattering 1.1e-7 relative).
+    # Chunks of 40 (the last one padded) and of 60 run the same program (batch-minor, from
+    # BATCH_MINOR_MIN members per device): bitwise for most fields; accumulated sums may differ by
+    # a few ulps between vectorisations.
+    array = dataclasses.replace(OPTS, scalarize=False)
+    same = afx.run_montecarlo(config, N, SEED, ("afxntsm",), array, chunk_size=N)
+    _same(afx.run_montecarlo(config, N, SEED, ("afxntsm",), array, chunk_size=40), same, rtol=1e-12, atol=1e-12)
+    # The reference's chunks of 5 run jax.vmap of the array program (below BATCH_MINOR_MIN), and by
+    # default a chunk of 60 (≥ SCALARIZE_MIN_BATCH per device) the scalarised step: equal to rounding,
+    # which the sign(s) switching amplifies in the chattering (measured: energy 3e-12 and 7e-10,
+    # chattering 1.1e-7 relative).
+    _same(ref, same, rtol=1e-6, atol=1e-8)
     scal = afx.run_montecarlo(config, N, SEED, ("afxntsm",), OPTS, chunk_size=N)
     _same(ref, scal, rtol=1e-6, atol=1e-8)
 
