@@ -25,18 +25,9 @@ import numpy as np
 from jax import lax
 from jax.extend import core
 
-from ._elementary import exp, log, sincos
+from ._elementary import SUBSTITUTE
+from ._scalarize import _ELEMENTWISE
 
-#: Primitives applied entry-wise: operands broadcast to the output's shape + (B,).
-_ELEMENTWISE = {
-    "abs", "add_any", "acos", "acosh", "add", "and", "asin", "asinh", "atan", "atan2", "atanh", "bitcast_convert_type",
-    "cbrt", "ceil", "clamp", "convert_element_type", "copy", "copy_p", "cos", "cosh", "div", "eq", "erf",
-    "erf_inv", "erfc", "exp", "exp2", "expm1", "floor", "ge", "gt", "imag", "integer_pow", "is_finite", "le",
-    "lgamma", "digamma", "log", "log1p", "logistic", "lt", "max", "min", "mul", "ne", "neg", "nextafter",
-    "not", "or", "pow", "population_count", "real", "reduce_precision", "rem", "round", "rsqrt", "select_n",
-    "shift_left", "shift_right_arithmetic", "shift_right_logical", "sign", "sin", "sinh", "sqrt", "square",
-    "stop_gradient", "sub", "tan", "tanh", "xor",
-}
 #: Primitives whose parameters name axes of the unbatched operands (all operands batched).
 _SAME_PARAMS = {
     "reduce_sum", "reduce_max", "reduce_min", "reduce_prod", "reduce_and", "reduce_or", "reduce_xor",
@@ -82,15 +73,11 @@ def _bind(eqn, args, as_list=False):
     return (out if eqn.primitive.multiple_results else [out]) if as_list else out
 
 
-#: Element-wise primitives replaced by vectorisable implementations (`_elementary`; floating point).
-_SUBSTITUTE = {"sin": lambda x: sincos(x)[0], "cos": lambda x: sincos(x)[1], "exp": exp, "log": log}
-
-
 def _elementwise(eqn, ins, B):
     if not any(map(_is_b, ins)):
         return None
     shape = eqn.outvars[0].aval.shape
-    sub = _SUBSTITUTE.get(eqn.primitive.name)
+    sub = SUBSTITUTE.get(eqn.primitive.name)
     if sub is not None and not eqn.params.get("accuracy"):
         return [_Batched(sub(_to_batched(ins[0], shape, B)))]
     return [_Batched(_bind(eqn, [_to_batched(v, shape, B) for v in ins]))]
@@ -203,6 +190,16 @@ def _vmapped(eqn, ins, B):
     return [_Batched(o) for o in outs]
 
 
+def _mark(xs, flags):
+    """``xs`` with the flagged ones marked batched."""
+    return [_Batched(x) if f else x for x, f in zip(xs, flags)]
+
+
+def _lift(values, shapes, flags, B):
+    """``values`` with the flagged ones broadcast to batched arrays of ``shapes`` + (B,)."""
+    return [_to_batched(v, s, B) if f else v for v, s, f in zip(values, shapes, flags)]
+
+
 def _closed(j):
     if isinstance(j, core.ClosedJaxpr):
         return j.jaxpr, j.consts
@@ -239,25 +236,20 @@ def _scan(eqn, ins, B):
     nc, nk = p["num_consts"], p["num_carry"]
     carry_flags = _loop_flags(jaxpr, jconsts, nc, nk, flags, B)
     consts, init, xs = ins[:nc], ins[nc:nc + nk], ins[nc + nk:]
-    init = [_to_batched(v, var.aval.shape, B) if f else v
-            for v, var, f in zip(init, eqn.invars[nc:nc + nk], carry_flags)]
+    init = _lift(init, [v.aval.shape for v in eqn.invars[nc:nc + nk]], carry_flags, B)
     xs_flags = flags[nc + nk:]
     xs = [_raw(v) for v in xs]
     y_flags = []
 
     def body(carry, x):
-        c_in = [_Batched(c) if f else c for c, f in zip(carry, carry_flags)]
-        x_in = [_Batched(v) if f else v for v, f in zip(x, xs_flags)]
-        outs = _eval(jaxpr, jconsts, list(consts) + c_in + x_in, B)
-        c_out = [_to_batched(o, var.aval.shape, B) if f else o
-                 for o, var, f in zip(outs[:nk], jaxpr.outvars[:nk], carry_flags)]
+        outs = _eval(jaxpr, jconsts, list(consts) + _mark(carry, carry_flags) + _mark(x, xs_flags), B)
+        c_out = _lift(outs[:nk], [v.aval.shape for v in jaxpr.outvars[:nk]], carry_flags, B)
         y_flags[:] = [_is_b(o) for o in outs[nk:]]
         return c_out, [_raw(o) for o in outs[nk:]]
 
     carry, ys = lax.scan(body, [_raw(v) for v in init], xs, length=p["length"], reverse=p["reverse"],
                          unroll=p["unroll"])
-    return ([_Batched(c) if f else c for c, f in zip(carry, carry_flags)]
-            + [_Batched(y) if f else y for y, f in zip(ys, y_flags)])
+    return _mark(carry, carry_flags) + _mark(ys, y_flags)
 
 
 def _while(eqn, ins, B):
@@ -272,7 +264,8 @@ def _while(eqn, ins, B):
     nk = len(init)
     carry_flags = _loop_flags(bj, bconsts, nb, nk, flags[nc:], B)
     avals = [v.aval for v in eqn.invars[nc + nb:]]
-    wrap = lambda cs: [_Batched(c) if f else c for c, f in zip(cs, carry_flags)]  # noqa: E731
+    shapes = [a.shape for a in avals]
+    wrap = lambda cs: _mark(cs, carry_flags)  # noqa: E731
     pred_batched = []
 
     def cond(carry):
@@ -281,14 +274,13 @@ def _while(eqn, ins, B):
         return _raw(pred) if not _is_b(pred) else jnp.any(pred.x)
 
     def body(carry):
-        outs = _eval(bj, bconsts, list(b_consts) + wrap(carry), B)
-        return [_to_batched(o, a.shape, B) if f else o for o, a, f in zip(outs, avals, carry_flags)]
+        return _lift(_eval(bj, bconsts, list(b_consts) + wrap(carry), B), shapes, carry_flags, B)
 
     jax.eval_shape(lambda: cond([jnp.zeros(tuple(a.shape) + ((B,) if f else ()), a.dtype)
                                  for a, f in zip(avals, carry_flags)]))
     if pred_batched[-1]:  # a per-member trip count: vmap's semantics
         return _vmapped(eqn, ins, B)
-    init = [_to_batched(v, a.shape, B) if f else v for v, a, f in zip(init, avals, carry_flags)]
+    init = _lift(init, shapes, carry_flags, B)
     return wrap(lax.while_loop(cond, body, [_raw(v) for v in init]))
 
 
@@ -302,12 +294,12 @@ def _checkpoint(eqn, ins, B):
     out_flags = []
 
     def fn(*xs):
-        outs = _eval(jaxpr, consts, [_Batched(x) if f else x for x, f in zip(xs, flags)], B)
+        outs = _eval(jaxpr, consts, _mark(xs, flags), B)
         out_flags[:] = [_is_b(o) for o in outs]
         return [_raw(o) for o in outs]
 
     outs = jax.checkpoint(fn, prevent_cse=p["prevent_cse"], policy=p["policy"])(*map(_raw, ins))
-    return [_Batched(o) if f else o for o, f in zip(outs, out_flags)]
+    return _mark(outs, out_flags)
 
 
 def _custom_jvp_call(eqn, ins, B):

@@ -168,3 +168,6 @@ def _log_jvp(primals, tangents):
     (x,), (dx,) = primals, tangents
     return log(x), dx / x
 
+
+#: Element-wise primitives replaced by these implementations in `scalarize` and `batch_minor_vmap`.
+SUBSTITUTE = {"sin": lambda x: sincos(x)[0], "cos": lambda x: sincos(x)[1], "exp": exp, "log": log}

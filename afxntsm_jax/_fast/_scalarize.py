@@ -29,23 +29,23 @@ import numpy as np
 from jax import lax
 from jax.extend import core
 
-from ._elementary import exp, log, sincos
+from ._elementary import SUBSTITUTE
 
+#: Element-wise primitives (shared with `_batch_minor`).
 _ELEMENTWISE = {
-    "abs", "acos", "add", "and", "asin", "atan", "atan2", "bitcast_convert_type", "cbrt", "ceil", "clamp",
-    "convert_element_type", "copy", "copy_p", "cos", "cosh", "div", "eq", "erf", "exp", "exp2", "expm1",
-    "floor", "ge", "gt", "integer_pow", "is_finite", "le", "log", "log1p", "logistic", "lt", "max", "min",
-    "mul", "ne", "neg", "nextafter", "not", "or", "pow", "reduce_precision", "rem", "round", "rsqrt",
-    "select_n", "shift_left", "shift_right_arithmetic", "shift_right_logical", "sign", "sin", "sinh", "sqrt",
-    "square", "stop_gradient", "sub", "tan", "tanh", "xor",
+    "abs", "add_any", "acos", "acosh", "add", "and", "asin", "asinh", "atan", "atan2", "atanh", "bitcast_convert_type",
+    "cbrt", "ceil", "clamp", "convert_element_type", "copy", "copy_p", "cos", "cosh", "div", "eq", "erf",
+    "erf_inv", "erfc", "exp", "exp2", "expm1", "floor", "ge", "gt", "imag", "integer_pow", "is_finite", "le",
+    "lgamma", "digamma", "log", "log1p", "logistic", "lt", "max", "min", "mul", "ne", "neg", "nextafter",
+    "not", "or", "pow", "population_count", "real", "reduce_precision", "rem", "round", "rsqrt", "select_n",
+    "shift_left", "shift_right_arithmetic", "shift_right_logical", "sign", "sin", "sinh", "sqrt", "square",
+    "stop_gradient", "sub", "tan", "tanh", "xor",
 }
 _REDUCERS = {
     "reduce_sum": lax.add, "reduce_max": lax.max, "reduce_min": lax.min, "reduce_prod": lax.mul,
     "reduce_and": lax.bitwise_and, "reduce_or": lax.bitwise_or,
 }
 _IDENTITY = {"device_put", "optimization_barrier", "sharding_constraint"}
-#: Element-wise primitives replaced by vectorisable implementations (`_elementary`).
-_SUBSTITUTE = {"sin": lambda x: sincos(x)[0], "cos": lambda x: sincos(x)[1], "exp": exp, "log": log}
 
 
 def _entries(x):
@@ -70,7 +70,7 @@ def _elementwise(eqn, ins):
     shape = eqn.outvars[0].aval.shape
     ins = [np.broadcast_to(a, shape) for a in ins]
     out = np.empty(shape, dtype=object)
-    sub = _SUBSTITUTE.get(eqn.primitive.name) if not eqn.params.get("accuracy") else None
+    sub = SUBSTITUTE.get(eqn.primitive.name) if not eqn.params.get("accuracy") else None
     for idx in np.ndindex(shape):
         args = [a[idx] for a in ins]
         out[idx] = sub(jnp.asarray(args[0])) if sub else eqn.primitive.bind(*args, **eqn.params)
