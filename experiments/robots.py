@@ -76,6 +76,8 @@ def main(argv=None):
     ap.add_argument("--out", default=os.path.join("docs", "figures"), help="folder of the figures")
     ap.add_argument("--t-final", type=float, default=5.0, help="horizon, s (default 5)")
     args = ap.parse_args(argv)
+    if not args.t_final > 0:
+        ap.error(f"--t-final must be > 0, got {args.t_final}")
     os.makedirs(args.out, exist_ok=True)
     for name in ("ur5", "panda"):
         problem, sols = run_arm(name, args.t_final)
