@@ -1,6 +1,7 @@
 """Batched simulation: vmap of `rollout`, in chunks, sharded over local devices (SPEC §4)."""
 
 import dataclasses
+import functools
 import sys
 from typing import NamedTuple
 
@@ -11,7 +12,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ._actuation import check_sampling
-from ._fast import BLOCK_PER_DEVICE, SCALARIZE_MIN_BATCH, batch_vmap
+from ._fast import SCALARIZE_MIN_BATCH, batch_vmap, block_per_device, compiler_options
 from ._metrics import Metrics
 from ._simulate import OK, SimOptions, mask_failed, prepare, rollout
 
@@ -42,7 +43,6 @@ def broadcast_system(system, batch_size: int):
     )
 
 
-@eqx.filter_jit
 def _rollout_batch(batched, shared, index, static, q0, dq0, opts, per_device):
     """Metrics and status of every member; the system's array leaves are ``batched[j]`` or
     ``shared[j]`` as ``index`` says (`_unique_leaves`)."""
@@ -54,6 +54,12 @@ def _rollout_batch(batched, shared, index, static, q0, dq0, opts, per_device):
         return metrics, status
 
     return batch_vmap(one, (0, None, 0, 0), per_device=per_device)(batched, shared, q0, dq0)
+
+
+@functools.cache
+def _compiled_rollout_batch(options: tuple):
+    """`_rollout_batch` jitted with these XLA ``compiler_options`` (`_fast.compiler_options`)."""
+    return eqx.filter_jit(_rollout_batch, compiler_options=dict(options))
 
 
 def _unique_leaves(system, system_axis):
@@ -113,7 +119,7 @@ def simulate_batch(
     leading batch axis (``system_axis=0``, see `broadcast_system`): initial
     states, fault times and parameters, plant parameters and gains all batch
     this way. Members run ``chunk_size`` at a time (memory is bounded by the
-    chunk), in equal blocks of at most `BLOCK_PER_DEVICE` members per device (cache-sized); a
+    chunk), in equal blocks of at most `block_per_device` (n) members per device (cache-sized); a
     chunk of at least `SHARD_MIN_BATCH` members per device is sharded over all local devices.
     The last block is padded, so one compilation serves every block. Array leaves equal in value
     (the kinematics the true arm and the nominal model share) are passed once (`_unique_leaves`).
@@ -130,7 +136,7 @@ def simulate_batch(
     if cs < SHARD_MIN_BATCH * len(devices):  # too small to pay for the partitioned execution
         devices = devices[:1]
     nd = len(devices)
-    blocks = -(-cs // (BLOCK_PER_DEVICE * nd))  # chunks beyond BLOCK_PER_DEVICE per device run in equal blocks
+    blocks = -(-cs // (block_per_device(system.n) * nd))  # beyond a cache-sized block per device: equal blocks
     cs = -(-cs // (blocks * nd)) * nd
     if opts.scalarize is None:  # SIMD over members pays once each device has a few vectors' worth
         opts = dataclasses.replace(opts, scalarize=cs // nd >= SCALARIZE_MIN_BATCH)
@@ -154,7 +160,8 @@ def simulate_batch(
         batched, shared, index, static = _unique_leaves(sys_c, system_axis)
         if sharding is not None:
             args, batched = jax.device_put((args, batched), sharding)
-        metrics, status = _rollout_batch(batched, shared, index, static, *args, opts, cs // nd)
+        run = _compiled_rollout_batch(tuple(sorted(compiler_options(cs // nd).items())))
+        metrics, status = run(batched, shared, index, static, *args, opts, cs // nd)
         keep = stop - i
         chunks.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:keep], (metrics, status)))
     metrics, status = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, 0), *chunks)

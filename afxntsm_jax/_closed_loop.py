@@ -8,7 +8,7 @@ import jax.numpy as jnp
 from ._actuation import Actuation
 from ._controllers import AbstractController, ControlOutput
 from ._faults import ActuatorFault
-from ._numerics import safe_norm, solve_small
+from ._numerics import safe_norm
 from ._plant import TwoLinkArm
 from ._reference import AbstractReference, Disturbance, paper_reference
 
@@ -90,9 +90,8 @@ class ClosedLoop(eqx.Module):
         if act is not None:
             tau = tau - act.friction(dq)
         ddq = self.plant.forward_dynamics(q, dq, tau)
-        # Ξ̃ = q̈ − q̈_d − M0⁻¹u − Ω = q̈ − M0⁻¹(u − C0 q̇ − G0) (eq. 7).
-        nom = self.nominal
-        xi_tilde = ddq - solve_small(nom.M(q), u - nom.Cqdot(q, dq) - nom.G(q))
+        # Ξ̃ = q̈ − q̈_d − M0⁻¹u − Ω = q̈ − M0⁻¹(u − C0 q̇ − G0) (eq. 7): the nominal model's q̈ under u.
+        xi_tilde = ddq - self.nominal.forward_dynamics(q, dq, u)
         xi = self.controller.xi_bound().astype(q.dtype)
         margin = xi[0] + xi[1] * safe_norm(q) + xi[2] * jnp.sum(dq * dq) - safe_norm(xi_tilde)
         out = Outputs(ref[0], q - ref[0], s, u, self.controller.xi_hat(z).astype(q.dtype), margin, saturated)

@@ -7,17 +7,17 @@ the absolute angle of link i is φ_i = q_1 + … + q_i, and its centre of mass i
 
     c_i = Σ_{j<i} l_j (cos φ_j, sin φ_j) + r_i (cos φ_i, sin φ_i).
 
-From these kinematics, with the Jacobians J_i = ∂c_i/∂q (lower triangular in the joints):
+The Lagrangian T(q, q̇) = ½ Σ_i (m_i |ċ_i|² + J_i φ̇_i²), P(q) = g Σ_i m_i y_{c,i} gives
+eq. 1; its terms come from the planar (2-D) rigid-body algorithms in base coordinates, the
+`RigidBodyArm` recursions with 3-component spatial vectors (ω, v_x, v_y), as sums over the chain:
 
-- T(q, q̇) = ½ Σ_i (m_i |ċ_i|² + J_i φ̇_i²), ċ_i = J_i q̇;
-- M(q) = ∂²T/∂q̇² = Σ_i m_i J_iᵀ J_i + J_i 1_{j,k ≤ i};
-- C q̇ = Σ_i m_i J_iᵀ c̈_i|_{q̈=0} (the centripetal accelerations of the centres of mass);
+- M(q) = ∂²T/∂q̇² by the composite-rigid-body algorithm;
+- C q̇ + G and τ = M q̈ + C q̇ + G by recursive Newton–Euler (G = ∇P);
 - C(q, q̇)_ij = Σ_k Γ_ijk q̇_k with the Christoffel symbols of M by autodiff,
-  Γ_ijk = ½ (∂M_ij/∂q_k + ∂M_ik/∂q_j − ∂M_jk/∂q_i), so Ṁ − 2C is skew-symmetric;
-- P(q) = g Σ_i m_i y_{c,i} and G = ∇P = g Σ_i m_i ∂y_{c,i}/∂q.
+  Γ_ijk = ½ (∂M_ij/∂q_k + ∂M_ik/∂q_j − ∂M_jk/∂q_i), so Ṁ − 2C is skew-symmetric.
 
-The closed forms are the Lagrangian's (tested against its autodiff derivatives) at a
-fraction of their operations, so the batched closed loop stays small.
+They equal the Lagrangian's autodiff derivatives (tested) at O(n) operations for C q̇ + G and
+O(n²) for M, so the batched closed loop stays small.
 For n = 2 this is the closed-form `TwoLinkArm` (the length of the last link
 never enters M, C or G). Every method takes (…, n) arrays (leading axes
 broadcast; the parameters are one arm: vmap the arm for batches of arms) and is
@@ -38,6 +38,17 @@ _PER_LINK = ("m", "l", "r", "J")
 def _exclusive_cumsum(x):
     """(0, x_1, x_1 + x_2, …, x_1 + … + x_{n−1}) along the last axis."""
     return jnp.concatenate([jnp.zeros_like(x[..., :1]), jnp.cumsum(x[..., :-1], axis=-1)], axis=-1)
+
+
+def _reverse_cumsum(x):
+    """(Σ_{k≥1} x_k, Σ_{k≥2} x_k, …, x_n) along the last axis."""
+    return jnp.flip(jnp.cumsum(jnp.flip(x, -1), axis=-1), -1)
+
+
+def _inertia_times(inertia, w, vx, vy):
+    """Î (ω, v) = (I_O ω + h × v, m v + ω ẑ × h) for planar inertias (m, h_x, h_y, I_O)."""
+    m, hx, hy, I_O = inertia
+    return I_O * w + hx * vy - hy * vx, m * vx - w * hy, m * vy + w * hx
 
 
 class NLinkArm(eqx.Module):
@@ -88,26 +99,48 @@ class NLinkArm(eqx.Module):
         """P(q) = g Σ m_i y_{c,i}, J (zero with all links horizontal)."""
         return self.g * jnp.sum(self.m * self._com(q)[1], axis=-1)
 
-    def _jacobians(self, q):
-        """(Jx, Jy, s, c): ∂c_i/∂q_j (n, n), zero for j > i, and sin φ, cos φ.
-
-        With P_i = Σ_{l<i} l_l (sin φ_l, cos φ_l): ∂x_{c,i}/∂q_j = −(P^s_i − P^s_j + r_i sin φ_i),
-        ∂y_{c,i}/∂q_j = P^c_i − P^c_j + r_i cos φ_i for j ≤ i."""
+    def _spatial(self, q):
+        """Planar motion subspaces and spatial inertias in base coordinates (the 2-D case of
+        `RigidBodyArm._spatial`; Featherstone 2008, ch. 2): a motion (ω, v) with v the velocity of
+        the body point at the base origin, so joint i (about p_i = Σ_{l<i} l_l (cos φ_l, sin φ_l))
+        has S_i = (1, p_{y,i}, −p_{x,i}); body i the inertia (m_i, h_i = m_i c_i, I_O = J_i + m_i |c_i|²).
+        Returns ((S_x, S_y), (m, h_x, h_y, I_O)), each (..., n)."""
         phi = jnp.cumsum(q, axis=-1)
-        s, c = jnp.sin(phi), jnp.cos(phi)
-        lower = np.tril(np.ones((q.shape[-1],) * 2))
-        Ps, Pc = _exclusive_cumsum(self.l * s), _exclusive_cumsum(self.l * c)
-        Jx = -lower * (Ps[..., :, None] - Ps[..., None, :] + (self.r * s)[..., :, None])
-        Jy = lower * (Pc[..., :, None] - Pc[..., None, :] + (self.r * c)[..., :, None])
-        return Jx, Jy, s, c
+        c, s = jnp.cos(phi), jnp.sin(phi)
+        px, py = _exclusive_cumsum(self.l * c), _exclusive_cumsum(self.l * s)
+        cx, cy = px + self.r * c, py + self.r * s
+        m = jnp.broadcast_to(self.m, cx.shape)
+        return (py, -px), (m, m * cx, m * cy, self.J + m * (cx * cx + cy * cy))
+
+    def _rnea(self, q, dq=None, ddq=None, gravity=True):
+        """Recursive Newton–Euler in base coordinates, as `RigidBodyArm._rnea` in the plane:
+        vᵢ = Σ_{j≤i} Sⱼ q̇ⱼ, aᵢ = (0, 0, g) + Σ_{j≤i} (Sⱼ q̈ⱼ + vⱼ × Sⱼ q̇ⱼ), fᵢ = Îᵢ aᵢ + vᵢ ×* Îᵢ vᵢ,
+        τᵢ = Sᵢ · Σ_{k≥i} fₖ (Î(ω, v) = (I_O ω + h × v, m v + ω ẑ × h); (ω, v) × (ω', v') =
+        (0, ω ẑ × v' − ω' ẑ × v); (ω, v) ×* (n, f) = (v × f, ω ẑ × f)). None for q̇ or q̈: zero."""
+        (Sx, Sy), inertia = self._spatial(q)
+        zero = jnp.zeros_like(Sx)
+        aw, ax, ay = zero, zero, zero + (jnp.asarray(self.g)[..., None] if gravity else 0.0)
+        if dq is not None:
+            vw, vx, vy = jnp.cumsum(dq, -1), jnp.cumsum(Sx * dq, -1), jnp.cumsum(Sy * dq, -1)
+            ax = ax + jnp.cumsum(dq * vy - vw * Sy * dq, -1)
+            ay = ay + jnp.cumsum(vw * Sx * dq - dq * vx, -1)
+        if ddq is not None:
+            aw, ax, ay = aw + jnp.cumsum(ddq, -1), ax + jnp.cumsum(Sx * ddq, -1), ay + jnp.cumsum(Sy * ddq, -1)
+        fn, fx, fy = _inertia_times(inertia, aw, ax, ay)
+        if dq is not None:
+            pn, pfx, pfy = _inertia_times(inertia, vw, vx, vy)
+            fn, fx, fy = fn + vx * pfy - vy * pfx, fx - vw * pfy, fy + vw * pfx
+        Fn, Fx, Fy = (_reverse_cumsum(f) for f in (fn, fx, fy))
+        return Fn + Sx * Fx + Sy * Fy
 
     def _M(self, q):
-        """M = Σ_i m_i (J_{x,i}ᵀ J_{x,i} + J_{y,i}ᵀ J_{y,i}) + J_i 1_{j,k ≤ i} (= ∂²T/∂q̇²)."""
-        Jx, Jy, _, _ = self._jacobians(q)
-        lower = np.tril(np.ones((q.shape[-1],) * 2))
-        mJx, mJy = self.m[..., :, None] * Jx, self.m[..., :, None] * Jy
-        return (jnp.swapaxes(Jx, -1, -2) @ mJx + jnp.swapaxes(Jy, -1, -2) @ mJy
-                + (lower.T * self.J[..., None, :]) @ lower)
+        """Composite-rigid-body algorithm in the plane: Îᶜᵢ = Σ_{k≥i} Îₖ, Fᵢ = Îᶜᵢ Sᵢ,
+        M_ij = M_ji = Sⱼ · Fᵢ for j ≤ i (= ∂²T/∂q̇², tested)."""
+        (Sx, Sy), inertia = self._spatial(q)
+        Fn, Fx, Fy = _inertia_times([_reverse_cumsum(x) for x in inertia], 1.0, Sx, Sy)
+        full = Fn[..., :, None] + Fx[..., :, None] * Sx[..., None, :] + Fy[..., :, None] * Sy[..., None, :]
+        lower = np.tril(np.ones((q.shape[-1],) * 2, dtype=bool))
+        return jnp.where(lower, full, jnp.swapaxes(full, -1, -2))
 
     def _C(self, q, dq):
         dM = jax.jacfwd(self._M)(q)  # dM[i, j, k] = ∂M_ij/∂q_k
@@ -116,36 +149,23 @@ class NLinkArm(eqx.Module):
         c = jnp.einsum("jki,k->ij", dM, dq)  # Σ_k ∂M_jk/∂q_i q̇_k
         return 0.5 * (Mdot + b - c)
 
-    def _Cqdot(self, q, dq):
-        """C q̇ = Σ_i m_i J_iᵀ c̈_i(q̈ = 0), c̈_i = −Σ_{l<i} l_l φ̇_l² (cos φ_l, sin φ_l) − r_i φ̇_i² (cos φ_i, sin φ_i)
-        (the rotational terms J_i φ̈_i carry no velocity product in the plane)."""
-        Jx, Jy, s, c = self._jacobians(q)
-        w2 = jnp.cumsum(dq, axis=-1) ** 2
-        ax = -(_exclusive_cumsum(self.l * w2 * c) + self.r * w2 * c)
-        ay = -(_exclusive_cumsum(self.l * w2 * s) + self.r * w2 * s)
-        return (self.m * ax) @ Jx + (self.m * ay) @ Jy
-
-    def _G(self, q):
-        """G = ∇P = g Σ_i m_i ∂y_{c,i}/∂q."""
-        return self.g * (self.m @ self._jacobians(q)[1])
-
     # --- the TwoLinkArm interface ----------------------------------------------------------
 
     def M(self, q):
-        """Inertia matrix M(q) = ∂²T/∂q̇², shape (..., n, n), symmetric positive definite."""
-        return jnp.vectorize(self._M, signature="(n)->(n,n)")(q)
+        """Inertia matrix M(q) = ∂²T/∂q̇² (CRBA), shape (..., n, n), symmetric positive definite."""
+        return self._M(q)
 
     def C(self, q, dq):
         """Coriolis matrix C(q, q̇) from the Christoffel symbols of M (Ṁ − 2C is skew), (..., n, n)."""
         return jnp.vectorize(self._C, signature="(n),(n)->(n,n)")(q, dq)
 
     def Cqdot(self, q, dq):
-        """C(q, q̇) q̇ = Ṁ q̇ − ∂T/∂q, shape (..., n)."""
-        return jnp.vectorize(self._Cqdot, signature="(n),(n)->(n)")(q, dq)
+        """C(q, q̇) q̇ = Ṁ q̇ − ∂T/∂q (RNEA without gravity), shape (..., n)."""
+        return self._rnea(q, dq, None, gravity=False)
 
     def G(self, q):
-        """Gravity vector G(q) = ∇P(q), shape (..., n), N·m."""
-        return jnp.vectorize(self._G, signature="(n)->(n)")(q)
+        """Gravity vector G(q) = ∇P(q) (RNEA at rest), shape (..., n), N·m."""
+        return self._rnea(q)
 
     def kinetic_energy(self, q, dq):
         """T(q, q̇) = ½ q̇ᵀ M q̇, J."""
@@ -160,16 +180,13 @@ class NLinkArm(eqx.Module):
         return self.kinetic_energy(q, dq) + self.potential_energy(q)
 
     def inverse_dynamics(self, q, dq, ddq):
-        """τ = C(q, q̇) q̇ + G(q) + M(q) q̈ (eq. 1), shape (..., n)."""
-        return self.Cqdot(q, dq) + self.G(q) + (self.M(q) @ ddq[..., None])[..., 0]
+        """τ = M(q) q̈ + C(q, q̇) q̇ + G(q) (eq. 1) by one RNEA, shape (..., n)."""
+        return self._rnea(q, dq, ddq)
 
     def forward_dynamics(self, q, dq, tau):
-        """q̈ = M(q)⁻¹ (τ − C(q, q̇) q̇ − G(q)) (eq. 1), shape (..., n)."""
-
-        def one(q, dq, tau):
-            return solve_small(self._M(q), tau - self._Cqdot(q, dq) - self._G(q))
-
-        return jnp.vectorize(one, signature="(n),(n),(n)->(n)")(q, dq, tau)
+        """q̈ = M(q)⁻¹ (τ − C(q, q̇) q̇ − G(q)) (eq. 1; CRBA, RNEA, a Cholesky solve), shape (..., n)."""
+        M, rhs = jnp.broadcast_arrays(self._M(q), (tau - self._rnea(q, dq))[..., None])
+        return jnp.vectorize(solve_small, signature="(n,n),(n)->(n)")(M, rhs[..., 0])
 
 
 #: Link parameters of the §6 arm: link 1 and link 2 (true masses).

@@ -20,7 +20,9 @@ the problem's own values. Sections:
   inf = abrupt); one fault per joint, none by default.
 - ``[actuation]`` (SPEC §11, off by default): ``torque_limit`` (N·m, inf = none),
   ``sample_period`` (s, 0 = continuous), ``delay_samples``, ``noise_q``, ``noise_dq``,
-  ``noise_seed``, ``viscous``, ``coulomb``, ``coulomb_velocity``.
+  ``noise_seed``, ``viscous``, ``coulomb``, ``coulomb_velocity``. On a URDF arm (SPEC §12)
+  ``torque_limit``, ``viscous`` and ``coulomb`` default to the file's ``<limit effort>``
+  (inf where absent or ≤ 0) and ``<dynamics damping friction>``.
 - ``[run]``: ``t_final``, ``dt``, ``solver``, ``adaptive``, ``dtype``, ``epsilon``, and for the
   sampling commands ``n``, ``seed``, ``chunk_size``.
 - ``[scenario.NAME]``: distributions of scenario parameters (`ScenarioConfig`).
@@ -351,7 +353,10 @@ class Problem:
             if any(g["joint"] == f["joint"] for g in fault):
                 raise ValueError(f"{where}fault[{i}].joint = {f['joint']}: one fault per joint")
             fault.append(f)
-        act = _section(where, "actuation", table.get("actuation", {}), SCHEMA["actuation"], n)
+        act_table = table.get("actuation", {})
+        if robot["model"] == "urdf" and isinstance(act_table, dict):  # the URDF's limits and dynamics (SPEC §12)
+            act_table = {**_urdf_actuation(arm), **act_table}
+        act = _section(where, "actuation", act_table, SCHEMA["actuation"], n)
         run = _section(where, "run", table.get("run", {}), SCHEMA["run"], n)
         scenario = table.get("scenario", {})
         if not isinstance(scenario, dict):
@@ -412,6 +417,15 @@ class Problem:
         if d["reference"]["kind"] != self.reference["kind"]:  # the keys of the old kind go
             d["reference"] = {k: v for k, v in d["reference"].items() if k == "kind" or f"reference.{k}" in changes}
         model = d["robot"]["model"]
+        if model == "urdf" and any(f"robot.{k}" in changes for k in ("model", "urdf", "locked")):
+            # another arm: actuation values that were the old arm's defaults go, the new URDF's apply
+            old = _urdf_actuation(self.plant()) if self.robot["model"] == "urdf" else {
+                k: SCHEMA["actuation"][k].default for k in ("torque_limit", "viscous", "coulomb")}
+            for k, v in old.items():
+                now = d["actuation"].get(k)
+                if f"actuation.{k}" not in changes and np.array_equal(np.broadcast_to(np.asarray(now, float), (self.n,)),
+                                                                       np.broadcast_to(np.asarray(v, float), (self.n,))):
+                    d["actuation"].pop(k)
         if model != self.robot["model"]:  # the keys of the other model go (a URDF sets its own n)
             for k in (_LINK_KEYS if model == "urdf" else _URDF_KEYS) + (("links",) if model == "urdf" else ()):
                 if f"robot.{k}" not in changes:
@@ -555,6 +569,14 @@ def _masses(plant) -> np.ndarray:
     if isinstance(plant, TwoLinkArm):
         return np.asarray([plant.m1, plant.m2], float)
     return np.asarray(plant.mass if isinstance(plant, RigidBodyArm) else plant.m, float)
+
+
+def _urdf_actuation(arm) -> dict:
+    """The actuation a URDF arm defaults to: torque limits from ``<limit effort>`` (inf where absent
+    or ≤ 0), viscous and Coulomb friction from ``<dynamics damping friction>``."""
+    lim = arm.limits
+    return {"torque_limit": [e if e > 0 else _INF for e in lim.effort], "viscous": list(lim.damping),
+            "coulomb": list(lim.friction)}
 
 
 def _load_urdf(robot: dict):

@@ -144,17 +144,33 @@ def _health(y, bound):
     return jnp.where(~finite, NONFINITE, jnp.where(big, DIVERGED, OK))
 
 
-def explicit_rk_step(solver, f, t, y, h, k1):
+def explicit_rk_step(solver, f, t, y, h, k1, loop=False):
     """One step of the explicit Runge–Kutta method of ``solver`` (its diffrax Butcher tableau).
 
     Written out stage by stage (unrolled, zero coefficients skipped), so XLA
     fuses the whole step; diffrax's own `step` loops over stages instead.
     ``k1`` = f(t, y) is passed in because the rollout already evaluated it.
+    ``loop``: where each stage uses only the one before (classical RK4, midpoint), the stages
+    run as a `lax.scan` over their coefficients instead, so ``f`` is compiled once, not once
+    per stage (the array program of a 6-DOF arm: a third of the compile time, as fast).
     Equals `diffrax.diffeqsolve` with the same solver at constant step (tested).
     """
     tab = getattr(solver, "tableau", None)
     if tab is None:  # Euler
         return jax.tree_util.tree_map(lambda y_, k_: y_ + h * k_, y, k1)
+    add = lambda c, u, v: jax.tree_util.tree_map(lambda u_, v_: u_ + c * v_, u, v)  # noqa: E731
+
+    if loop and not any(np.any(a[:-1]) for a in tab.a_lower):
+        def stage(carry, coeffs):  # k_{i+1} = f(t + c_i h, y + h a_i k_i), Σ b_i k_i accumulated
+            k, acc = carry
+            a_i, c_i, b_i = coeffs
+            k = f(t + c_i * h, add(h * a_i, y, k))
+            return (k, add(b_i, acc, k)), None
+
+        coeffs = jnp.asarray(np.array([[a[-1] for a in tab.a_lower], tab.c, tab.b_sol[1:]]), h.dtype)
+        acc = jax.tree_util.tree_map(lambda k_: float(tab.b_sol[0]) * k_, k1)
+        (_, acc), _ = jax.lax.scan(stage, (k1, acc), coeffs.T)
+        return add(h, y, acc)
 
     def combine(coeffs, ks):
         terms = [(float(c), k) for c, k in zip(coeffs, ks) if c != 0]
@@ -200,22 +216,24 @@ def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, den
         h = jnp.asarray(dt, dtype)
         control, ctl0 = _sampler(system, y0, dt, dtype)
 
-        def advance(y, status, i, ctl):
+        def advance(y, status, i, ctl, loop):
             ctl, kw = control(i, y, ctl)
             k1, out = system.evaluate(step_t(i), y, **kw)  # outputs at t_i and RK stage 1
             field = lambda t, y_: system.evaluate(t, y_, **kw)[0]  # noqa: E731
-            y1 = explicit_rk_step(solver, field, step_t(i), y, h, k1)
+            y1 = explicit_rk_step(solver, field, step_t(i), y, h, k1, loop)
             status = jnp.where(status == OK, _health(y1, opts.divergence_bound), status)
             return _tree_where(status == OK, y1, y), status, ctl, out
 
-        def body(carry, k):
-            y0_k, status, m, ctl = carry
-            y, status, ctl, out = advance(y0_k, status, k * se, ctl)
-            m, _ = observe(m, k, y0_k, out)
-            if se > 1:
-                sub = lambda j, c: advance(c[0], c[1], k * se + j, c[2])[:3]  # noqa: E731
-                y, status, ctl = jax.lax.fori_loop(1, se, sub, (y, status, ctl))
-            return (y, status, m, ctl), ((y0_k, out) if dense else None)
+        def step_body(loop):
+            def body(carry, k):
+                y0_k, status, m, ctl = carry
+                y, status, ctl, out = advance(y0_k, status, k * se, ctl, loop)
+                m, _ = observe(m, k, y0_k, out)
+                if se > 1:
+                    sub = lambda j, c: advance(c[0], c[1], k * se + j, c[2], loop)[:3]  # noqa: E731
+                    y, status, ctl = jax.lax.fori_loop(1, se, sub, (y, status, ctl))
+                return (y, status, m, ctl), ((y0_k, out) if dense else None)
+            return body
 
         # Every carry leaf made to depend on q0 (by a 0 that XLA folds away), so that under vmap
         # the scan is batched in one pass: its batching rule re-batches the whole body each time
@@ -223,15 +241,21 @@ def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, den
         dep = jnp.where(q0[0] == q0[0], 0, 0)
         carry0 = jax.tree_util.tree_map(lambda x: x + dep.astype(x.dtype), (y0, jnp.asarray(OK), m0, ctl0))
         scalarized = opts.scalarize and not (sampled or noisy)  # (random bits and integer sampling clocks)
+        # Scalarised, the RK stages are unrolled (at B = 4096 1.1–1.4× faster than looped, and a
+        # cheaper gradient); as an array program (larger systems) they are looped (a third of the
+        # compile time, as fast).
         if scalarized:  # the carry as entries (see split_entries)
             carry0, rebuild = split_entries(carry0)
-            body_arrays = body
 
-            def body(entries, k):
-                carry, out = body_arrays(rebuild(entries), k)
-                return split_entries(carry)[0], out
+            def on_entries(body_arrays):
+                def body(entries, k):
+                    carry, out = body_arrays(rebuild(entries), k)
+                    return split_entries(carry)[0], out
+                return body
 
-            body = scalarize(body)
+            body = scalarize(on_entries(step_body(loop=False)), otherwise=on_entries(step_body(loop=True)))
+        else:
+            body = step_body(loop=True)
         body = jax.checkpoint(body, prevent_cse=False)  # safe inside scan
         carry, stacked = jax.lax.scan(body, carry0, jnp.arange(N))
         yN, status, m, ctl = rebuild(carry) if scalarized else carry

@@ -7,12 +7,16 @@ AFxNTSM, torque limits, a joint-2 fault at 2 s, RK4 at dt = 1e-3 s over T = 10 s
 T = 1 s), float64, q0 spread ±0.05 rad around the problem's. Rows (JSON `traj_steps_per_s`):
 
 - ``ours_6dof_B1``, ``ours_6dof_B4096``, ``ours_7dof_B4096``: `simulate_batch` (best of 3 warm calls);
+- ``mjx_6dof``: the same closed loop (AFxNTSM on our nominal model, the fault, the torque limits,
+  RK4) with MuJoCo MJX as the true plant — `mjx.forward` on the same URDF (MuJoCo's own URDF
+  import; joint-limit constraints off, the reference stays inside them; there are no contacts) —
+  `jax.vmap` over B = 64 members for 0.1 s (it runs ~10³ times slower; the rate is per step);
+  null when `mujoco-mjx` is not installed (``pip install -e '.[bench]'``);
 - ``pinocchio_6dof_loop``: one trajectory at a time in Python, RK4 stages by Pinocchio's `aba` on
   the true model, the control torque by Pinocchio's `rnea` on the nominal model (a computed-torque
   law, cheaper than AFxNTSM: this favours the loop), over 1 s of simulated time.
 
-MuJoCo MJX is not measured here (not installed). Compile times are JAX's trace,
-lowering and compile events of the first call.
+Compile times are JAX's trace, lowering and compile events of the first call.
 """
 
 from afxntsm_jax.cli import configure_xla_cpu
@@ -25,7 +29,9 @@ import os  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 
+import equinox as eqx  # noqa: E402
 import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
@@ -43,6 +49,45 @@ def batch(problem, B, seed=0):
     inputs = afx.sample_inputs(problem.scenarios(), B, 0)
     inputs.update(q0=q0, dq0=np.zeros_like(q0))
     return afx.scenario_systems(inputs, problem.controller["name"], problem.system())
+
+
+class MJXArm(eqx.Module):
+    """A true plant whose forward dynamics is MuJoCo MJX's `mjx.forward` (q̈ = qacc under the
+    generalised force τ): the `forward_dynamics` of our arms, all `ClosedLoop` needs of a plant."""
+
+    model: object  # mjx.Model
+
+    @property
+    def n(self):
+        return self.model.nv
+
+    def forward_dynamics(self, q, dq, tau):
+        from mujoco import mjx
+
+        data = mjx.make_data(self.model).replace(qpos=q, qvel=dq, qfrc_applied=tau)
+        return mjx.forward(self.model, data).qacc
+
+
+def mjx_row(problem, B=64, t1=0.1):
+    """(traj-steps/s, compile s, max relative RMS gap to our plant) of the closed loop with MJX as
+    the true plant, or None without `mujoco-mjx`."""
+    try:
+        import mujoco
+        from mujoco import mjx
+    except ImportError:
+        return None
+    model = mujoco.MjModel.from_xml_path(problem.robot["urdf"])
+    model.jnt_limited[:] = 0
+    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+    ours = problem.system()
+    theirs = eqx.tree_at(lambda s: s.plant, ours, MJXArm(mjx.put_model(model)))
+    opts = problem.options(t1=t1)
+    rng = np.random.default_rng(0)
+    q0 = jnp.asarray(np.asarray(problem.initial["q0"]) + rng.uniform(-0.05, 0.05, (B, problem.n)))
+    run = jax.jit(jax.vmap(lambda s, q, dq: afx.rollout(s, q, dq, opts)[0].rms, (None, 0, 0)))
+    first, warm, rms, compiled = timed(lambda: jax.block_until_ready(run(theirs, q0, jnp.zeros_like(q0))), repeat=1)
+    ref = run(ours, q0, jnp.zeros_like(q0))
+    return B * opts.n_steps / warm, compiled, float(jnp.max(jnp.abs(rms - ref) / ref))
 
 
 def pinocchio_loop(problem, t1, dt=1e-3):
@@ -97,6 +142,14 @@ def main(argv=None):
         sps[key], compile_s[key] = B * opts.n_steps / warm, compiled
         print(f"{key}: compile {compiled:.1f} s, warm {warm:.3f} s, {sps[key]:.3g} traj-steps/s, "
               f"{int(np.sum(res.status == 0))}/{B} ok", file=sys.stderr)
+    mjx = mjx_row(problems[6])
+    if mjx is None:
+        sps["mjx_6dof"] = None
+        print("mjx: mujoco-mjx not installed (pip install -e '.[bench]')", file=sys.stderr)
+    else:
+        sps["mjx_6dof"], compile_s["mjx_6dof"], gap = mjx
+        print(f"mjx_6dof: compile {compile_s['mjx_6dof']:.1f} s, {sps['mjx_6dof']:.3g} traj-steps/s; RMS vs ours "
+              f"(same loop, our plant) within {gap:.1e} relative", file=sys.stderr)
     pin_s = pinocchio_loop(problems[6], 1.0)
     sps["pinocchio_6dof_loop"] = 1000 / pin_s
     print(f"pinocchio loop: {pin_s:.2f} s for 1000 steps", file=sys.stderr)
@@ -108,7 +161,7 @@ def main(argv=None):
         return
     print("| row | traj-steps/s | compile (s) |\n|---|---|---|")
     for k, v in sps.items():
-        print(f"| {k} | {v:.3g} | {compile_s.get(k, float('nan')):.1f} |")
+        print(f"| {k} | {'—' if v is None else f'{v:.3g}'} | {compile_s.get(k, float('nan')):.1f} |")
     print(f"\nours (6 DOF, B = {big}) / Pinocchio loop: {out[f'ratio_ours_6dof_B{big}_vs_pinocchio_loop']:.2f}")
 
 

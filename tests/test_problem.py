@@ -232,7 +232,8 @@ ROBOTS = os.path.join(EXAMPLES, "robots")
 def test_urdf_robot_in_a_problem(capsys):
     """[robot] model = "urdf": the paper's arm as a URDF gives the closed-form run (1 s, to 1e-12); the
     6-joint example with its fingers locked runs through simulate; its nominal model scales the file's
-    masses by 1 / mass_ratio; bad robot sections are one line, exit 2."""
+    masses by 1 / mass_ratio and its actuation defaults to the file's effort, damping and friction (the
+    problem's own values win); bad robot sections are one line, exit 2."""
     paper = afx.paper_problem("paper2").replace({"run.t_final": 1.0})
     urdf = paper.replace({"robot.model": "urdf", "robot.urdf": os.path.join(ROBOTS, "paper2dof.urdf"),
                           "robot.gravity": [0.0, -9.8, 0.0]})
@@ -250,6 +251,15 @@ def test_urdf_robot_in_a_problem(capsys):
     assert obj["status"] == "ok" and len(obj["rms"]) == 6 and obj["problem"]["robot"]["links"] == 6
     p6 = afx.Problem.from_dict(obj["problem"])
     assert_allclose(p6.plant(nominal=True).mass, p6.plant().mass / 1.25, rtol=1e-15, atol=0)
+    lim = p6.plant().limits  # SPEC §12: the file's effort, damping and friction are the default actuation
+    act = obj["problem"]["actuation"]
+    assert (act["torque_limit"], act["viscous"], act["coulomb"]) == (list(lim.effort), list(lim.damping),
+                                                                     list(lim.friction))
+    assert lim.effort[0] == 150.0 and lim.damping[0] == 0.5 and lim.friction[0] == 0.2
+    assert np.all(np.asarray(obj["max_abs_u"]) <= np.asarray(lim.effort))
+    mine = afx.Problem.from_dict({**obj["problem"], "actuation": {"torque_limit": 10.0}})  # the problem's own value wins
+    assert mine.actuation["torque_limit"] == [10.0] * 6 and mine.actuation["viscous"] == list(lim.damping)
+    assert urdf.actuation_object() is None  # a URDF without <limit>/<dynamics>: the ideal loop, as before
     for argv, needle in ((["--robot", arm6], "branch"), (["--param", "robot.model='urdf'"], "robot.urdf is missing"),
                          (["--robot", os.path.join(ROBOTS, "paper2dof.urdf"), "--param", "robot.m=[1, 2]"],
                           "robot.m does not apply")):

@@ -47,6 +47,35 @@ def test_vmap_gives_minor_axis_free_program():
     assert not prims & {"dot_general", "reduce_sum", "concatenate"}, prims
 
 
+def test_scan_is_kept_as_a_loop_with_a_scalarised_body():
+    """A lax.scan (carry, consts, xs and ys) stays one loop whose body is scalarised: values,
+    gradients and vmap equal the array program (1e-14); under vmap no op inside the loop body acts
+    on a joint axis."""
+    def g(A, v, cs):
+        def body(carry, c):
+            x, acc = carry
+            x = jnp.tanh(A @ x) * c[0] + c[1:]
+            return (x, acc + jnp.sum(x * x)), x[0]
+        (x, acc), ys = jax.lax.scan(body, (v, jnp.zeros(())), cs)
+        return x, acc, ys
+
+    rng = np.random.default_rng(4)
+    A, v, cs = (jnp.asarray(rng.normal(size=s)) for s in ((2, 2), (2,), (5, 3)))
+    for got, want in zip(scalarize(g)(A, v, cs), g(A, v, cs)):
+        assert got.shape == want.shape
+        assert_allclose(got, want, rtol=1e-14, atol=1e-15)
+    loss = lambda h: lambda A, v: jnp.sum(h(A, v, cs)[0]) + h(A, v, cs)[1] + jnp.sum(h(A, v, cs)[2])  # noqa: E731
+    for a, b in zip(jax.grad(loss(scalarize(g)), argnums=(0, 1))(A, v), jax.grad(loss(g), argnums=(0, 1))(A, v)):
+        assert_allclose(a, b, rtol=1e-13, atol=1e-15)
+    V = jnp.asarray(rng.normal(size=(4, 2)))
+    vg = jax.vmap(scalarize(g), in_axes=(None, 0, None))
+    for got, want in zip(vg(A, V, cs), jax.vmap(g, in_axes=(None, 0, None))(A, V, cs)):
+        assert_allclose(got, want, rtol=1e-14, atol=1e-15)
+    scan = next(e for e in jax.make_jaxpr(vg)(A, V, cs).jaxpr.eqns if e.primitive.name == "scan")
+    prims = {e.primitive.name for e in scan.params["jaxpr"].jaxpr.eqns}
+    assert not prims & {"dot_general", "reduce_sum", "concatenate"}, prims
+
+
 def test_fallback_primitive_without_rule():
     """cumsum has no entry rule: it runs on the re-assembled array, with the same result."""
     h = lambda x: jnp.cumsum(x * 2.0)[1:] + 1  # noqa: E731

@@ -243,6 +243,24 @@ def test_fused_rk_step_equals_diffrax_diffeqsolve(solver):
     assert_allclose(ours.outputs.xi_hat, ref.ys[2], rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize("solver", ["rk4", "heun", "tsit5"])
+def test_looped_rk_stages_equal_the_unrolled_step(solver):
+    """explicit_rk_step(loop=True) (one stage body in a scan: RK4, Heun) equals the unrolled step,
+    on the paper loop from a state away from the surface, to rounding (1e-14 relative); Tsit5's
+    dense tableau ignores ``loop``."""
+    from afxntsm_jax._simulate import explicit_rk_step
+
+    sys = afx.paper_system(2)
+    y = sys.initial_state(Q0 + 0.1, DQ0 + 0.2)
+    f = lambda t, y_: sys.vector_field(t, y_)  # noqa: E731
+    h = jnp.asarray(1e-3)
+    k1 = f(0.3, y)
+    solver_ = afx._simulate._SOLVERS[solver]()
+    looped, unrolled = (explicit_rk_step(solver_, f, 0.3, y, h, k1, loop) for loop in (True, False))
+    for a, b in zip(jax.tree_util.tree_leaves(looped), jax.tree_util.tree_leaves(unrolled)):
+        assert_allclose(a, b, rtol=1e-14, atol=1e-15)
+
+
 def test_rk4_is_fourth_order_on_a_smooth_loop():
     """Computed-torque PD, no fault: a smooth closed loop, so RK4's error must fall as dt⁴.
     Slope of log error vs log dt over dt = 1e-2 … 2.5e-3 (same output grid via save_every): 4 ± 0.3."""

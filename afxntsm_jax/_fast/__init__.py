@@ -16,6 +16,7 @@ same function is the reference it is tested against (tests/test_fast.py).
 """
 
 import jax
+import numpy as np
 
 from ._batch_minor import batch_minor_vmap
 from ._elementary import exp, log, sincos
@@ -25,15 +26,36 @@ from ._xla import CODEGEN_FLAGS, configure_xla_cpu
 #: Members per device from which `simulate_batch` scalarises the step by default (SimOptions.scalarize):
 #: 2.5× faster from 8 members (T = 1 s: 1.7 vs 4.4 ms); at 1 member as fast, at twice the compile time.
 SCALARIZE_MIN_BATCH = 8
-#: Members per device run at once: larger chunks are run in blocks of this size, whose working
-#: set stays in the core's cache (B = 4096 on two devices: 1.4–1.6× faster in blocks of 512).
-BLOCK_PER_DEVICE = 512
 
 
 #: Members per device from which the batch is held batch-minor. Below, XLA's CPU backend unrolls
 #: every fused loop over the batch completely (UR5 closed loop: 80–90 s of compilation at 6 or 16
 #: members, 12 s at 32), so `jax.vmap` is used instead.
 BATCH_MINOR_MIN = 32
+
+
+def block_per_device(n: int) -> int:
+    """Members per device run at once for an n-joint arm: larger chunks run in blocks of this
+    size, whose working set stays in the core's cache — about 1024 / n, a power of two, at least
+    `BATCH_MINOR_MIN` (B = 4096 on two devices: 2-DOF 1.4–1.6× faster in blocks of 512 than
+    unblocked, the 6-DOF UR5 1.5× faster in blocks of 128 than of 512, 3 links best at 256)."""
+    return max(BATCH_MINOR_MIN, 2 ** int(np.log2(1024 / max(n, 1))))
+
+
+#: Members per device from which the batch-minor program is compiled without YNNPACK fusions
+#: (`compiler_options`).
+NO_YNN_MIN = 64
+
+
+def compiler_options(per_device: int) -> dict:
+    """XLA options of the compilation of a batch of ``per_device`` members per device (`jax.jit`'s
+    ``compiler_options``): from `NO_YNN_MIN` members no YNNPACK fusions, since XLA otherwise hands
+    every small reduction of the batch-minor program (the 3-vector and 3×3 products of the
+    rigid-body algorithms) to a YNNPACK kernel of its own, between which nothing fuses (B = 4096:
+    UR5 closed loop 2.3×, 6-link planar 1.5× faster without; the scalarised 2-DOF loops, which have
+    no reductions, unchanged). With few members the fused loops are unrolled over the batch instead
+    and compile for minutes (UR5 at 32 members: forward 21 s against 7 s, gradient 142 s against 24 s)."""
+    return {"xla_cpu_experimental_ynn_fusion_type": ""} if per_device >= NO_YNN_MIN else {}
 
 
 def batch_vmap(f, in_axes=0, *, per_device: int | None = None):
@@ -44,5 +66,5 @@ def batch_vmap(f, in_axes=0, *, per_device: int | None = None):
     return batch_minor_vmap(f, in_axes)
 
 
-__all__ = ["BATCH_MINOR_MIN", "BLOCK_PER_DEVICE", "CODEGEN_FLAGS", "SCALARIZE_MIN_BATCH", "batch_minor_vmap", "batch_vmap",
+__all__ = ["BATCH_MINOR_MIN", "CODEGEN_FLAGS", "SCALARIZE_MIN_BATCH", "batch_minor_vmap", "batch_vmap", "block_per_device", "compiler_options",
            "configure_xla_cpu", "exp", "log", "scalar_op_count", "scalarize", "sincos", "split_entries"]

@@ -213,6 +213,38 @@ def _custom_jvp_call(eqn, ins):
     return _unflatten(f(*flat(ins)), out_shapes)
 
 
+def _scan(eqn, ins):
+    """A `lax.scan` kept as one loop, its body scalarised: the carry and the per-iteration slices
+    of ``xs`` travel as entries (so a loop over RK stages emits its stage once)."""
+    p = eqn.params
+    body, nc, ncar = p["jaxpr"], p["num_consts"], p["num_carry"]
+    consts, carry, xs = ins[:nc], ins[nc:nc + ncar], ins[nc + ncar:]
+    flat = lambda objs: [x for o in objs for x in o.ravel()]  # noqa: E731
+    avals = [v.aval for v in eqn.outvars]
+    dtypes = [a.dtype for a, o in zip(avals[:ncar], carry) for _ in range(o.size)]
+    shapes = [o.shape for o in consts + carry] + [x.shape[1:] for x in xs]
+    xs_flat = [jnp.stack(list(x[(slice(None),) + idx])) for x in xs for idx in np.ndindex(x.shape[1:])]
+
+    def step(carry_flat, x_flat):
+        objs = _unflatten(flat(consts) + list(carry_flat) + list(x_flat), shapes)
+        outs = _eval(body.jaxpr, body.consts, objs)
+        new = [jnp.asarray(v, d) for v, d in zip(flat(outs[:ncar]), dtypes)]
+        return new, flat(outs[ncar:])
+
+    carry_out, ys = lax.scan(step, [jnp.asarray(v, d) for v, d in zip(flat(carry), dtypes)], xs_flat,
+                             length=p["length"], reverse=p["reverse"])
+    ys = [[y[i] for i in range(p["length"])] for y in ys]  # per entry, its L values
+    y_objs = []
+    for a in avals[ncar:]:
+        o = np.empty(a.shape, dtype=object)
+        for idx in np.ndindex(a.shape[1:]):
+            values = ys.pop(0)
+            for i in range(a.shape[0]):
+                o[(i,) + idx] = values[i]
+        y_objs.append(o)
+    return _unflatten(carry_out, [o.shape for o in carry]) + y_objs
+
+
 def _eval(jaxpr, consts, args):
     env = {}
 
@@ -233,6 +265,8 @@ def _eval(jaxpr, consts, args):
             outs = _eval(inner[0], inner[1], ins[len(ins) - len(inner[0].invars):])
         elif name == "custom_jvp_call":
             outs = _custom_jvp_call(eqn, ins)
+        elif name == "scan":
+            outs = _scan(eqn, ins)
         elif name in _IDENTITY:
             outs = ins
         elif name in _ELEMENTWISE:
@@ -257,6 +291,9 @@ def scalar_op_count(jaxpr) -> int:
         inner = _inner_jaxpr(eqn) if eqn.primitive.name in _INLINE else None
         if inner is not None:
             n += scalar_op_count(inner[0])
+            continue
+        if eqn.primitive.name == "scan":  # emitted once, looped
+            n += scalar_op_count(eqn.params["jaxpr"].jaxpr)
             continue
         size = sum(math.prod(v.aval.shape) for v in eqn.outvars if hasattr(v.aval, "shape"))
         if eqn.primitive.name in _REDUCERS or eqn.primitive.name == "dot_general":
@@ -289,12 +326,13 @@ def split_entries(tree):
     return flat, rebuild
 
 
-def scalarize(f, max_ops: int = 12_000):
+def scalarize(f, max_ops: int = 12_000, otherwise=None):
     """``f`` re-emitted entry by entry (see the module docstring); same signature and results.
 
     If that would take more than ``max_ops`` scalar operations (large systems:
-    many joints, fractional-order states), ``f``'s own array program is used
-    instead: the unrolled program would cost more in compile time than it saves.
+    many joints, fractional-order states), the array program of ``otherwise`` (default ``f``,
+    a function with the same results) is used instead: the unrolled program would cost more in
+    compile time than it saves.
     (The RK4 step of the two-link FxNTSM/AFxNTSM loop with its metrics is ≈ 7 800
     operations; AFONTSM's, with 46 fractional states, ≈ 14 000; three links ≈ 27 000.)
     Custom derivative rules inside ``f`` are inlined (their primal is
@@ -306,7 +344,7 @@ def scalarize(f, max_ops: int = 12_000):
         flat, treedef = jax.tree_util.tree_flatten(args)
         closed, out_shape = jax.make_jaxpr(lambda *xs: f(*treedef.unflatten(xs)), return_shape=True)(*flat)
         if scalar_op_count(closed.jaxpr) > max_ops:
-            outs = jax.core.eval_jaxpr(closed.jaxpr, closed.consts, *flat)
+            return (otherwise or f)(*args)
         else:
             outs = _eval(closed.jaxpr, closed.consts, [_entries(x) for x in flat])
             outs = [_assemble(o, v.aval) for o, v in zip(outs, closed.jaxpr.outvars)]
