@@ -157,3 +157,22 @@ def test_simulate_batch_equals_vmap_of_rollout(case):
     for a, b in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)):
         assert np.all(np.isfinite(a)) and np.any(a != 0)
         assert_allclose(a, b, rtol=1e-8, atol=1e-14)
+
+
+def test_compiler_options_change_speed_not_results(monkeypatch):
+    """From `NO_YNN_MIN` members per device simulate_batch compiles without YNNPACK fusions
+    (`_fast.compiler_options`); the metrics equal those of the default compilation to 1e-12
+    (3-link planar arm, 64 members, 0.05 s); below it, no options."""
+    import afxntsm_jax._batch as batch_module
+    from afxntsm_jax._fast import NO_YNN_MIN, compiler_options
+
+    assert compiler_options(NO_YNN_MIN) and compiler_options(NO_YNN_MIN - 1) == {}
+    p = afx.Problem.from_dict({"robot": {"model": "planar", "links": 3}})
+    system, q0, dq0 = _batch(p, NO_YNN_MIN)
+    opts = p.options(t1=0.05)
+    fast = afx.simulate_batch(system, q0, dq0, opts, system_axis=0)
+    monkeypatch.setattr(batch_module, "compiler_options", lambda per_device: {})
+    plain = afx.simulate_batch(system, q0, dq0, opts, system_axis=0)
+    assert np.all(fast.status == 0)
+    for name, a, b in zip(afx.Metrics._fields, fast.metrics, plain.metrics):
+        assert_allclose(a, b, rtol=1e-12, atol=1e-14, err_msg=name)
