@@ -14,7 +14,10 @@ relative, float64), and that the gradient of the scalarised and of the array pro
 XLA is configured as the `afxntsm` CLI configures it (`configure_xla_cpu`: `CODEGEN_FLAGS`,
 i.e. 512-bit vectors and each time loop compiled as one kernel, and one XLA device per
 core, so `simulate_batch` shards each chunk over all cores); flags already in XLA_FLAGS
-are kept. NumPy runs single-threaded element-wise ops as a user's script would.
+are kept. NumPy runs single-threaded element-wise ops as a user's script would. The rows
+``api_plain_f64_B4096`` and ``api_configured_f64_B4096`` run the README's batch example (4096
+fault times, T = 2 s) as a user's plain script in a fresh process without XLA_FLAGS, without and
+with `afx.configure_xla_cpu()` first (JSON ``api_path``: first-call seconds, devices).
 """
 
 import os
@@ -101,6 +104,37 @@ def robot_workloads(B, seed=0):
         inputs.update(q0=np.asarray(p.initial["q0"]) + rng.uniform(-0.05, 0.05, (B, p.n)), dq0=np.zeros((B, p.n)))
         system, q0s, _ = afx.scenario_systems(inputs, p.controller["name"], p.system())
         yield key, system, q0s
+
+
+#: The README's batch example (4096 fault times, T = 2 s) as a user's plain script: ``configured``
+#: calls `afx.configure_xla_cpu()` first, ``plain`` does not (JAX's defaults: one CPU device).
+API_SCRIPT = """
+import json, sys, time
+import afxntsm_jax as afx
+if sys.argv[1] == "configured":
+    afx.configure_xla_cpu()
+import jax, jax.numpy as jnp, equinox as eqx
+jax.config.update("jax_enable_x64", True)
+system = afx.paper_system(2)
+B = 4096
+systems = eqx.tree_at(lambda s: s.fault.t_f, afx.broadcast_system(system, B), jnp.linspace(0.5, 5, B))
+q0, dq0, opts = jnp.tile(jnp.array(afx.PAPER_Q0), (B, 1)), jnp.zeros((B, 2)), afx.SimOptions(t1=2.0)
+run = lambda: afx.simulate_batch(systems, q0, dq0, opts, system_axis=0)
+t = time.perf_counter(); run(); first = time.perf_counter() - t
+warm = []
+for _ in range(3):
+    t = time.perf_counter(); run(); warm.append(time.perf_counter() - t)
+print(json.dumps({"first_s": first, "traj_steps_per_s": B * opts.n_steps / min(warm), "devices": len(jax.devices())}))
+"""
+
+
+def api_path(mode):
+    """The README's batch example run as a plain script in a fresh process without XLA_FLAGS."""
+    import subprocess
+
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    out = subprocess.run([sys.executable, "-c", API_SCRIPT, mode], env=env, capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def scipy_single(q0, t_f, t1, dt):
@@ -237,6 +271,14 @@ def main(argv=None):
     compile_s["grad_urdf6"] = g_compiled
     log(f"grad B=64 urdf6 (T = {o.t1} s): forward {f_warm:.3f} s, grad {g_warm:.3f} s, ratio {g_warm / f_warm:.2f}, "
         f"compile {f_compiled:.1f} / {g_compiled:.1f} s")
+
+    # --- the Python API as a user's script runs it (issue 18 item 5), beside the CLI's configuration ---
+    res["api_path"] = {}
+    for mode in ("plain", "configured"):
+        r = res["api_path"][mode] = api_path(mode)
+        sps[f"api_{mode}_f64_B4096"] = r["traj_steps_per_s"]
+        log(f"API script ({mode}, README batch example, T = 2 s): {r['devices']} device(s), first call "
+            f"{r['first_s']:.1f} s, warm {r['traj_steps_per_s']:.3g} traj-steps/s")
 
     res["traj_steps_per_s"] = sps
     res["ratio_jax_f64_vs_numpy"] = sps["jax_f64_B4096"] / sps["numpy_f64_B4096"]

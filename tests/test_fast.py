@@ -162,11 +162,12 @@ def test_simulate_batch_equals_vmap_of_rollout(case):
 def test_compiler_options_change_speed_not_results(monkeypatch):
     """From `NO_YNN_MIN` members per device simulate_batch compiles without YNNPACK fusions
     (`_fast.compiler_options`); the metrics equal those of the default compilation to 1e-12
-    (3-link planar arm, 64 members, 0.05 s); below it, no options."""
+    (3-link planar arm, 64 members, 0.05 s); below it, YNNPACK stays on."""
     import afxntsm_jax._batch as batch_module
     from afxntsm_jax._fast import NO_YNN_MIN, compiler_options
 
-    assert compiler_options(NO_YNN_MIN) and compiler_options(NO_YNN_MIN - 1) == {}
+    ynn = "xla_cpu_experimental_ynn_fusion_type"
+    assert ynn in compiler_options(NO_YNN_MIN) and ynn not in compiler_options(NO_YNN_MIN - 1)
     p = afx.Problem.from_dict({"robot": {"model": "planar", "links": 3}})
     system, q0, dq0 = _batch(p, NO_YNN_MIN)
     opts = p.options(t1=0.05)

@@ -49,13 +49,17 @@ NO_YNN_MIN = 64
 
 def compiler_options(per_device: int) -> dict:
     """XLA options of the compilation of a batch of ``per_device`` members per device (`jax.jit`'s
-    ``compiler_options``): from `NO_YNN_MIN` members no YNNPACK fusions, since XLA otherwise hands
-    every small reduction of the batch-minor program (the 3-vector and 3×3 products of the
-    rigid-body algorithms) to a YNNPACK kernel of its own, between which nothing fuses (B = 4096:
+    ``compiler_options``, so they hold in a plain script too, without `configure_xla_cpu`): the
+    512-bit vectors of `CODEGEN_FLAGS` (the README's batch example as a plain script, one device:
+    3.6–4.0e6 traj-steps/s with them, 2.6–2.8e6 without); from `NO_YNN_MIN` members no YNNPACK
+    fusions, since XLA otherwise hands every small reduction of the batch-minor program (the
+    3-vector and 3×3 products of the rigid-body algorithms) to a YNNPACK kernel of its own, between
+    which nothing fuses (B = 4096:
     UR5 closed loop 2.3×, 6-link planar 1.5× faster without; the scalarised 2-DOF loops, which have
     no reductions, unchanged). With few members the fused loops are unrolled over the batch instead
     and compile for minutes (UR5 at 32 members: forward 21 s against 7 s, gradient 142 s against 24 s)."""
-    return {"xla_cpu_experimental_ynn_fusion_type": ""} if per_device >= NO_YNN_MIN else {}
+    vector = {"xla_cpu_prefer_vector_width": int(CODEGEN_FLAGS["xla_cpu_prefer_vector_width"])}
+    return {**vector, "xla_cpu_experimental_ynn_fusion_type": ""} if per_device >= NO_YNN_MIN else vector
 
 
 def batch_vmap(f, in_axes=0, *, per_device: int | None = None):
