@@ -128,7 +128,7 @@ class NLinkArm(eqx.Module):
             aw, ax, ay = aw + jnp.cumsum(ddq, -1), ax + jnp.cumsum(Sx * ddq, -1), ay + jnp.cumsum(Sy * ddq, -1)
         fn, fx, fy = _inertia_times(inertia, aw, ax, ay)
         if dq is not None:
-            pn, pfx, pfy = _inertia_times(inertia, vw, vx, vy)
+            _, pfx, pfy = _inertia_times(inertia, vw, vx, vy)  # (its moment: ω ẑ × n = 0 in the plane)
             fn, fx, fy = fn + vx * pfy - vy * pfx, fx - vw * pfy, fy + vw * pfx
         Fn, Fx, Fy = (_reverse_cumsum(f) for f in (fn, fx, fy))
         return Fn + Sx * Fx + Sy * Fy
