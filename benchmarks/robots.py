@@ -10,7 +10,7 @@ T = 1 s), float64, q0 spread ±0.05 rad around the problem's. Rows (JSON `traj_s
 - ``mjx_6dof``: the same closed loop (AFxNTSM on our nominal model, the fault, the torque limits,
   RK4) with MuJoCo MJX as the true plant — `mjx.forward` on the same URDF (MuJoCo's own URDF
   import; joint-limit constraints off, the reference stays inside them; there are no contacts) —
-  `jax.vmap` over B = 64 members for 0.1 s (it runs ~10³ times slower; the rate is per step);
+  `jax.vmap` over B = 64 members for 0.1 s (it runs ~5000× slower than ours; the rate is per step);
   null when `mujoco-mjx` is not installed (``pip install -e '.[bench]'``);
 - ``pinocchio_6dof_loop``: one trajectory at a time in Python, RK4 stages by Pinocchio's `aba` on
   the true model, the control torque by Pinocchio's `rnea` on the nominal model (a computed-torque
