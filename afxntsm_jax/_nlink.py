@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._checks import array_field, check, positive
-from ._numerics import solve_small
+from ._numerics import reverse_cumsum, solve_small
 
 _PER_LINK = ("m", "l", "r", "J")
 
@@ -38,11 +38,6 @@ _PER_LINK = ("m", "l", "r", "J")
 def _exclusive_cumsum(x):
     """(0, x_1, x_1 + x_2, …, x_1 + … + x_{n−1}) along the last axis."""
     return jnp.concatenate([jnp.zeros_like(x[..., :1]), jnp.cumsum(x[..., :-1], axis=-1)], axis=-1)
-
-
-def _reverse_cumsum(x):
-    """(Σ_{k≥1} x_k, Σ_{k≥2} x_k, …, x_n) along the last axis."""
-    return jnp.flip(jnp.cumsum(jnp.flip(x, -1), axis=-1), -1)
 
 
 def _inertia_times(inertia, w, vx, vy):
@@ -130,14 +125,14 @@ class NLinkArm(eqx.Module):
         if dq is not None:
             _, pfx, pfy = _inertia_times(inertia, vw, vx, vy)  # (its moment: ω ẑ × n = 0 in the plane)
             fn, fx, fy = fn + vx * pfy - vy * pfx, fx - vw * pfy, fy + vw * pfx
-        Fn, Fx, Fy = (_reverse_cumsum(f) for f in (fn, fx, fy))
+        Fn, Fx, Fy = (reverse_cumsum(f) for f in (fn, fx, fy))
         return Fn + Sx * Fx + Sy * Fy
 
     def _M(self, q):
         """Composite-rigid-body algorithm in the plane: Îᶜᵢ = Σ_{k≥i} Îₖ, Fᵢ = Îᶜᵢ Sᵢ,
         M_ij = M_ji = Sⱼ · Fᵢ for j ≤ i (= ∂²T/∂q̇², tested)."""
         (Sx, Sy), inertia = self._spatial(q)
-        Fn, Fx, Fy = _inertia_times([_reverse_cumsum(x) for x in inertia], 1.0, Sx, Sy)
+        Fn, Fx, Fy = _inertia_times([reverse_cumsum(x) for x in inertia], 1.0, Sx, Sy)
         full = Fn[..., :, None] + Fx[..., :, None] * Sx[..., None, :] + Fy[..., :, None] * Sy[..., None, :]
         lower = np.tril(np.ones((q.shape[-1],) * 2, dtype=bool))
         return jnp.where(lower, full, jnp.swapaxes(full, -1, -2))

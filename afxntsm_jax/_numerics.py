@@ -10,6 +10,11 @@ from jax import lax
 import jax.scipy.linalg as jsl
 
 
+def reverse_cumsum(x, axis=-1):
+    """Suffix sums Σ_{k≥i} x_k along ``axis`` (the inward pass of the rigid-body recursions)."""
+    return jnp.flip(jnp.cumsum(jnp.flip(x, axis), axis=axis), axis)
+
+
 def safe_log_abs(x, grad_floor=0.0):
     """(log max(|x|, x_min), x ≠ 0): the log shared by every power of x.
 

@@ -55,7 +55,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._checks import check, is_concrete
-from ._numerics import solve_small
+from ._numerics import reverse_cumsum, solve_small
 
 JOINT_TYPES = ("revolute", "prismatic")
 
@@ -135,7 +135,7 @@ def _dot6(m, f):
 
 def _cumsum(x, reverse=False):
     """Σ_{j ≤ i} x_j (or Σ_{j ≥ i}) along the joint axis (−2) of (..., n, 3) arrays."""
-    return jnp.flip(jnp.cumsum(jnp.flip(x, -2), axis=-2), -2) if reverse else jnp.cumsum(x, axis=-2)
+    return reverse_cumsum(x, -2) if reverse else jnp.cumsum(x, axis=-2)
 
 
 class RigidBodyArm(eqx.Module):
@@ -271,8 +271,7 @@ class RigidBodyArm(eqx.Module):
         """Composite-rigid-body algorithm (Featherstone 2008, Table 6.2) in base coordinates:
         composite inertias Îᶜᵢ = Σ_{k≥i} Îₖ, Fᵢ = Îᶜᵢ Sᵢ, M_ij = M_ji = Sⱼ · Fᵢ for j ≤ i."""
         S, (m, h, I_O) = self._spatial(q)
-        comp = (jnp.flip(jnp.cumsum(jnp.flip(m, -1), axis=-1), -1), _cumsum(h, reverse=True),
-                jnp.flip(jnp.cumsum(jnp.flip(I_O, -3), axis=-3), -3))
+        comp = (reverse_cumsum(m, -1), _cumsum(h, reverse=True), reverse_cumsum(I_O, -3))
         F = _inertia_times(comp, S)
         full = jnp.einsum("...ik,...jk->...ij", F[0], S[0]) + jnp.einsum("...ik,...jk->...ij", F[1], S[1])
         lower = jnp.tril(full)
