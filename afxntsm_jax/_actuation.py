@@ -91,6 +91,12 @@ class Actuation(eqx.Module):
         """1.0 on the joints where |u| ≥ limit (the actuator saturates), else 0.0."""
         return (jnp.abs(u) >= self.torque_limit.astype(u.dtype)).astype(u.dtype)
 
+    def overshoot(self, u):
+        """max(|u| − limit, 0) / limit: the commanded torque beyond the limit, relative to it (0 where
+        the limit is inf); the differentiable measure of saturation the tuner constrains (SPEC §13)."""
+        limit = self.torque_limit.astype(u.dtype)
+        return jnp.maximum(jnp.abs(u) - limit, 0) / limit
+
     def friction(self, dq):
         """b q̇ + F_c tanh(q̇ / v_s), N·m (subtracted from the joint torque)."""
         b, fc, vs = (x.astype(dq.dtype) for x in (self.viscous, self.coulomb, self.coulomb_velocity))

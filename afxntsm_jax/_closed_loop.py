@@ -23,6 +23,7 @@ class Outputs(NamedTuple):
     xi_hat: jnp.ndarray  # (3,) Ξ̂ (or the fixed Ξ)
     a1_margin: jnp.ndarray  # () Ξ1 + Ξ2‖q‖ + Ξ3‖q̇‖² − ‖Ξ̃‖ (eq. 9); ≥ 0 iff Assumption 1 holds
     saturated: jnp.ndarray  # 1.0 on joints whose commanded |u| reaches the torque limit, else 0.0
+    overshoot: jnp.ndarray  # max(|u| − limit, 0) / limit of the commanded u (0 where unlimited)
 
 
 class ClosedLoop(eqx.Module):
@@ -85,6 +86,7 @@ class ClosedLoop(eqx.Module):
             u, dz, s = held
         act = self.actuation
         saturated = jnp.zeros_like(u) if act is None else act.saturated(u)
+        overshoot = jnp.zeros_like(u) if act is None else act.overshoot(u)
         u = u if act is None else act.saturate(u)
         tau = u + self.disturbance(t) + self.fault(t, q, dq, u)
         if act is not None:
@@ -94,7 +96,8 @@ class ClosedLoop(eqx.Module):
         xi_tilde = ddq - self.nominal.forward_dynamics(q, dq, u)
         xi = self.controller.xi_bound().astype(q.dtype)
         margin = xi[0] + xi[1] * safe_norm(q) + xi[2] * jnp.sum(dq * dq) - safe_norm(xi_tilde)
-        out = Outputs(ref[0], q - ref[0], s, u, self.controller.xi_hat(z).astype(q.dtype), margin, saturated)
+        out = Outputs(ref[0], q - ref[0], s, u, self.controller.xi_hat(z).astype(q.dtype), margin, saturated,
+                      overshoot)
         return (dq, ddq, dz), out
 
     def vector_field(self, t, y, args=None):

@@ -26,6 +26,7 @@ class MetricState(NamedTuple):
     min_margin: jnp.ndarray  # min_k Assumption-1 margin
     xi_hat: jnp.ndarray  # (3,) latest Ξ̂
     saturated_time: jnp.ndarray  # (n,) ∫ 1{|u_i| ≥ limit_i} dt (trapezoid)
+    overshoot: jnp.ndarray  # (n,) ∫ max(|u_i| − limit_i, 0) / limit_i dt (trapezoid)
 
 
 class Metrics(NamedTuple):
@@ -46,6 +47,7 @@ class Metrics(NamedTuple):
     assumption1_margin: jnp.ndarray  # min over t of Ξ1 + Ξ2‖q‖ + Ξ3‖q̇‖² − ‖Ξ̃‖
     xi_hat_final: jnp.ndarray  # (3,)
     saturated_fraction: jnp.ndarray  # (n,) fraction of [0, T] with the actuator at its torque limit
+    overshoot: jnp.ndarray  # (n,) time mean over [0, T] of the commanded |u_i| beyond the limit, / limit
 
 
 def init(n: int, dtype) -> MetricState:
@@ -54,7 +56,7 @@ def init(n: int, dtype) -> MetricState:
     return MetricState(
         n_points=zs, sum_e2=z, max_abs_u=z, energy=zs, total_variation=z, u_prev=z,
         post_sum_e2=z, post_n=zs, post_peak=z, t_last_e_out=zs - 1, t_last_s_out=zs - 1,
-        min_margin=zs + jnp.inf, xi_hat=jnp.zeros(3, dtype), saturated_time=z,
+        min_margin=zs + jnp.inf, xi_hat=jnp.zeros(3, dtype), saturated_time=z, overshoot=z,
     )
 
 
@@ -78,6 +80,7 @@ def update(m: MetricState, t, out, weight, t_f, epsilon, epsilon_s) -> MetricSta
         min_margin=jnp.minimum(m.min_margin, out.a1_margin),
         xi_hat=out.xi_hat,
         saturated_time=m.saturated_time + weight * out.saturated,
+        overshoot=m.overshoot + weight * out.overshoot,
     )
 
 
@@ -103,4 +106,5 @@ def finalize(m: MetricState, t_final, dt) -> Metrics:
         assumption1_margin=m.min_margin,
         xi_hat_final=m.xi_hat,
         saturated_fraction=m.saturated_time / t_final,
+        overshoot=m.overshoot / t_final,
     )

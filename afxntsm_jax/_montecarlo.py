@@ -48,7 +48,7 @@ SUMMARY_METRICS = {
 #: Units of `SUMMARY_METRICS`, for figures.
 UNITS = {"rms_e1": "rad", "rms_e2": "rad", "post_fault_peak": "rad", "settling_time": "s",
          "max_abs_u": "N·m", "energy": "N²·m²·s", "chattering": "N·m/s", "saturated_fraction": "of T"}
-_FORMAT = 3
+_FORMAT = 4
 #: Files a run writes at the top of its output folder.
 OUTPUT_FILES = ("results.npz", "results.parquet", "summary.json", "cdf.png", "hist.png")
 

@@ -58,6 +58,46 @@ def test_gain_space_extremes_pass_the_controllers_own_checks():
         afx.set_gains(ctrl, **gains)  # raises ValueError naming the gain if inadmissible
 
 
+def test_per_joint_gain_space_shapes_round_trip_and_admissible():
+    ctrl = afx.make_controller("afxntsm")
+    g0 = afx.gains(ctrl)
+    space = GainSpace.from_gains(g0, tuning.DEFAULT_TUNED["afxntsm"], per_joint=("theta1", "gamma10"), n=6)
+    assert space.shape("theta1") == (6,) and space.shape("gamma10") == (6,) and space.shape("lambda1") == ()
+    assert space.size == 2 * 6 + 7
+    x0 = space.to_params(g0)
+    assert x0["theta1"].shape == (6,)
+    rng = np.random.default_rng(2)
+    x = {k: v + 30.0 * rng.standard_normal(np.shape(v)) for k, v in x0.items()}  # far into the tails
+    gains = {k: np.asarray(v).tolist() for k, v in space.to_gains(x).items()}
+    afx.set_gains(ctrl, **gains)  # admissible, per joint too (raises naming the gain otherwise)
+    back = space.to_params(space.to_gains(x0))
+    for k in x0:
+        assert_allclose(back[k], x0[k], rtol=0, atol=1e-12, err_msg=k)
+    # a gain given per joint stays per joint; a shared-only gain cannot be
+    assert GainSpace.from_gains({**g0, "theta2": [1.0, 2.0]}, ("theta2",), n=2).shape("theta2") == (2,)
+    with pytest.raises(ValueError, match="lambda1"):
+        GainSpace.from_gains(g0, ("lambda1",), per_joint=("lambda1",), n=2)
+    with pytest.raises(ValueError, match="--per-joint: theta1 is not tuned"):
+        tuning.TuneConfig(gains=("gamma1",), per_joint=("theta1",))
+
+
+def test_cvar_is_the_mean_of_the_worst_tail():
+    c = jnp.asarray(np.random.default_rng(0).permutation(np.arange(1.0, 21.0)))
+    assert_allclose(tuning.cvar(c, 0.9), np.mean([19.0, 20.0]), rtol=1e-15, atol=0)  # ⌈0.1·20⌉ = 2 worst
+    assert_allclose(tuning.cvar(c, 0.0), np.mean(np.arange(1.0, 21.0)), rtol=1e-15, atol=0)
+    assert_allclose(tuning.cvar(c, 0.99), 20.0, rtol=0, atol=0)
+    g = jax.grad(lambda c: tuning.cvar(c, 0.75))(c)  # the 5 worst carry weight 1/5 each
+    assert_allclose(np.sort(np.asarray(g)), [0.0] * 15 + [0.2] * 5, rtol=1e-15, atol=0)
+
+
+def test_overshoot_is_zero_inside_the_limit_and_relative_beyond():
+    act = afx.actuation(3, torque_limit=[10.0, 20.0, np.inf])
+    u = jnp.asarray([-15.0, 5.0, 1e6])
+    assert_allclose(act.overshoot(u), [0.5, 0.0, 0.0], rtol=0, atol=0)
+    g = jax.jacobian(act.overshoot)(u)
+    assert np.all(np.isfinite(np.asarray(g))) and float(g[0, 0]) == -0.1
+
+
 # --- objective ------------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
@@ -114,6 +154,78 @@ def test_failed_member_is_masked_and_penalised(short_setup):
     assert all(np.isfinite(float(v)) and float(v) == 0.0 for v in g.values())
 
 
+@pytest.fixture(scope="module")
+def limited_setup():
+    """Case-2 AFxNTSM with a 150 N·m limit on joint 1 (the paper gains command 1400–2200 N·m there),
+    θ1 and γ1 per joint, T = 0.3 s at dt = 2e-3 s, 3 scenarios."""
+    problem = tuning.case2_problem(tuning.TuneConfig(t_f_min=0.1, t_f_max=0.2)).replace(
+        {"actuation.torque_limit": [150.0, 1e6]})
+    system = problem.system()
+    g0 = afx.gains(system.controller)
+    opts = afx.SimOptions(t1=0.3, dt=2e-3, divergence_bound=1e3)
+    raw = tuning.problem_scenarios(problem.scenarios(), 3, 7, system.controller, system)
+    per = GainSpace.from_gains(g0, ("theta1", "gamma1", "lambda1"), per_joint=("theta1", "gamma1"), n=2)
+    shared = GainSpace.from_gains(g0, ("theta1", "gamma1", "lambda1"))
+    w = tuning.Weights(peak_torque=0.0, chattering=0.0)
+    objs = {name: tuning.make_objective(system, space, opts, w, objective=o)
+            for name, space, o in (("per", per, "rms"), ("shared", shared, "rms"), ("cvar", per, "cvar"),
+                                   ("peak", per, "peak"))}
+    batches = {k: tuning.calibrate(o, o.space.to_params(g0), raw) for k, o in objs.items()}
+    vg = eqx.filter_jit(lambda o, x, b: o.value_and_grad(x, b, 0.0))
+    val = eqx.filter_jit(lambda o, x, b: o(x, b, 0.0)[0])
+    return objs, batches, g0, vg, val
+
+
+def test_per_joint_gradient_sums_to_the_shared_one_and_matches_differences(limited_setup):
+    """At equal per-joint values, ∂J/∂x (shared) = Σ_j ∂J/∂x_j (chain rule), to 1e-10 relative; each
+    per-joint component against central differences (h = 1e-5) at rtol 1e-5; the saturation penalty
+    is active there (the gains grown 30 %: more overshoot than at the start)."""
+    objs, batches, g0, vg, val = limited_setup
+    per, shared = objs["per"], objs["shared"]
+    xs = {k: v + 0.26 for k, v in shared.space.to_params(g0).items()}  # softplus(0.54 + 0.26) ≈ 1.3 softplus(0.54)
+    xp = {k: jnp.broadcast_to(v, per.space.shape(k)) for k, v in xs.items()}
+    (ls, aux_s), gs = vg(shared, xs, batches["shared"])
+    (lp, aux_p), gp = vg(per, xp, batches["per"])
+    assert float(aux_p["terms"][4]) > 0  # more overshoot than the starting gains
+    assert_allclose(lp, ls, rtol=1e-13, atol=0)
+    for k in xs:
+        assert_allclose(np.sum(gp[k]), gs[k], rtol=1e-10, atol=1e-14, err_msg=k)
+    h = 1e-5
+    for k in ("theta1", "gamma1"):
+        for j in range(2):
+            e = jnp.zeros(2).at[j].set(h)
+            fd = (float(val(per, {**xp, k: xp[k] + e}, batches["per"]))
+                  - float(val(per, {**xp, k: xp[k] - e}, batches["per"]))) / (2 * h)
+            assert_allclose(gp[k][j], fd, rtol=1e-5, atol=1e-9, err_msg=f"{k}[{j}]")
+
+
+def test_every_objective_is_one_at_the_start_and_penalises_overshoot(limited_setup):
+    objs, batches, g0, vg, val = limited_setup
+    for name in ("per", "cvar", "peak"):
+        o = objs[name]
+        x0 = o.space.to_params(g0)
+        assert_allclose(val(o, x0, batches[name]), 1.0, rtol=1e-12, atol=0, err_msg=name)
+    o = objs["per"]
+    x = {k: v + 0.26 for k, v in o.space.to_params(g0).items()}
+    raw, status = o.terms(x, batches["per"])
+    loss, aux = o(x, batches["per"])
+    excess = float(jnp.mean(raw[:, 4] - batches["per"].ref[:, 4]))
+    assert excess > 0 and float(jnp.max(batches["per"].ref[:, 4])) > 0  # the limit is reached at the start too
+    tracking = float(jnp.sum(raw[:, 0]) / jnp.sum(batches["per"].ref[:, 0]))
+    energy = float(jnp.sum(raw[:, 1]) / jnp.sum(batches["per"].ref[:, 1]))
+    expected = tracking + o.weights.energy * max(energy - 1, 0) ** 2 + o.weights.saturation * excess
+    assert_allclose(loss, expected, rtol=1e-12, atol=0)
+
+
+def test_peak_objective_needs_the_fault_inside_the_horizon():
+    system = afx.paper_system(2)
+    g0 = afx.gains(system.controller)
+    space = GainSpace.from_gains(g0, ("theta1",))
+    o = tuning.make_objective(system, space, afx.SimOptions(t1=0.1, dt=5e-3), objective="peak")
+    with pytest.raises(ValueError, match="objective peak needs every fault inside the horizon T = 0.1 s"):
+        tuning.calibrate(o, space.to_params(g0), _draw(system, 2, 0, t_f_range=(0.5, 1.0)))
+
+
 def _draws(x0, n, scale, seed):
     rng = np.random.default_rng(seed)
     return {k: jnp.asarray(v + scale * rng.standard_normal(n)) for k, v in x0.items()}
@@ -150,15 +262,27 @@ def test_no_nan_gradient_over_1000_draws_longer_horizon():
 def test_nelder_mead_converges_within_budget():
     f = lambda x: float(np.sum((x - np.array([1.0, -2.0, 0.5])) ** 2))  # noqa: E731
     res = tuning.nelder_mead(f, np.zeros(3), max_evaluations=300)
-    assert res.n_evaluations == 300 and len(res.history) == 300
+    assert res.n_evaluations == 300 and len(res.history) == 300 == len(res.seconds)
     assert_allclose(res.x, [1.0, -2.0, 0.5], rtol=0, atol=1e-4)
-    assert np.all(np.diff(res.history) <= 0)
+    assert np.all(np.diff(res.history) <= 0) and np.all(np.diff(res.seconds) >= 0)
+
+
+def test_cmaes_converges_in_whole_generations_within_budget():
+    """CMA-ES (the `cma` package) on a 10-D ill-conditioned quadratic: whole generations of λ = 10,
+    never above the budget, best-so-far monotone, and the optimum to 1e-3."""
+    target = np.linspace(-1, 1, 10)
+    scales = np.logspace(0, 2, 10)
+    f = lambda X: np.sum((scales * (np.asarray(X) - target)) ** 2, axis=-1)  # noqa: E731
+    res = tuning.cmaes(f, np.zeros(10), max_evaluations=3005, popsize=10, seed=3)
+    assert res.n_evaluations == 3000 and np.all(np.diff(res.history) <= 0)
+    assert_allclose(res.x, target, rtol=0, atol=1e-3)
+    assert tuning.cmaes(f, np.zeros(10), max_evaluations=9, popsize=10).n_evaluations == 0
 
 
 # --- CLI: kill and resume -------------------------------------------------------------------
 
 TINY = ["--steps", "60", "--batch", "2", "--pool", "4", "--train-t-final", "1.0", "--train-dt", "5e-3",
-        "--checkpoint-every", "3", "--quiet", "--json"]
+        "--checkpoint-every", "3", "--per-joint", "theta1", "--quiet", "--json"]
 AFXNTSM = [sys.executable, "-m", "afxntsm_jax.cli", "tune"]
 
 
@@ -177,7 +301,8 @@ def full_run(tmp_path_factory):
     env = _env(tmp)
     # held-out at the training setting and size: its objective reuses the compiled training one
     full = subprocess.run(AFXNTSM + TINY + ["--out", str(tmp / "full"), "--heldout-batch", "2",
-                                            "--heldout-t-final", "1.0", "--heldout-dt", "5e-3"],
+                                            "--heldout-t-final", "1.0", "--heldout-dt", "5e-3",
+                                            "--baselines", "cmaes,nelder-mead"],
                           capture_output=True, text=True, env=env, timeout=300)
     assert full.returncode == 0, full.stderr[-2000:]
     return json.loads(full.stdout), tmp / "full", env
@@ -186,13 +311,22 @@ def full_run(tmp_path_factory):
 def test_cli_tune_sigkill_then_resume_equals_uninterrupted(full_run, tmp_path):
     ref, full_dir, env = full_run
     assert set(ref) >= {"initial_gains", "tuned_gains", "train_loss", "heldout", "n_simulations"}
-    assert set(ref["heldout"]) == {"initial", "tuned", "derivative_free"}
-    assert set(ref["heldout"]["tuned"]) >= {"rms_mean", "energy_mean"}
-    assert ref["n_simulations"] == 60 * 2 and ref["derivative_free"]["n_simulations"] <= 60 * 2
+    assert set(ref["heldout"]) == {"initial", "tuned", "cmaes", "nelder-mead"}
+    for name, h in ref["heldout"].items():
+        assert set(h) >= {"rms_mean", "energy_mean", "loss", "n_simulations", "saturated_mean"}, name
+    assert ref["n_simulations"] == 60 * 2 == ref["heldout"]["tuned"]["n_simulations"]
+    assert ref["heldout"]["nelder-mead"]["n_simulations"] == 60 * 2
+    assert 0 < ref["heldout"]["cmaes"]["n_simulations"] <= 60 * 2  # whole generations of λ = 10
+    assert ref["n_parameters"] == 10  # θ1 per joint (2) + 8 shared
+    # every gain of the controller, θ1 per joint; tuned.json is a problem file with them
+    assert set(ref["tuned_gains"]) == set(afx.gains(afx.make_controller("afxntsm")))
+    assert len(ref["tuned_gains"]["theta1"]) == 2 and ref["tuned_gains"]["eta1"] == 0.8
+    tuned = afx.load_problem(str(full_dir / "tuned.json"))
+    assert tuned.controller["gains"] == ref["tuned_gains"]
     history = json.load(open(full_dir / "history.json"))
     assert len(history) == 60
     for row in history:  # every iterate admissible
-        assert row["theta1"] > 0 and row["gamma2"] > 0 and row["lambda3"] > 0
+        assert row["theta1_1"] > 0 and row["theta1_2"] > 0 and row["gamma2"] > 0 and row["lambda3"] > 0
         assert 0 < row["gamma10"] < 1 < row["gamma20"]
         assert "eta1" not in row  # the surface exponents are not tuned by default (DEFAULT_TUNED)
 
@@ -206,7 +340,7 @@ def test_cli_tune_sigkill_then_resume_equals_uninterrupted(full_run, tmp_path):
     proc.send_signal(signal.SIGKILL)
     assert proc.wait(30) == -signal.SIGKILL
     done = len(tuning.read_checkpoint(ckpt, tuning.TuneConfig(
-        steps=60, batch=2, pool=4, train_t1=1.0, train_dt=5e-3, checkpoint_every=3))[1])
+        steps=60, batch=2, pool=4, train_t1=1.0, train_dt=5e-3, checkpoint_every=3, per_joint=("theta1",)))[1])
     assert 0 < done < 60  # killed mid-run
 
     resumed = subprocess.run(args + ["--resume"], capture_output=True, text=True, env=env, timeout=300)
@@ -266,7 +400,8 @@ def test_tune_three_links(capsys):
     for batch in (setup.pool, setup.heldout_raw):
         assert batch.q0.shape == (2, 3) and batch.dq0.shape == (2, 3)
         assert_allclose(batch.q0, np.broadcast_to(afx.nlink_q0(3), (2, 3)), rtol=0, atol=cfg.q0_spread)
-    assert np.all(np.isfinite(setup.pool.ref)) and np.all(np.asarray(setup.pool.ref) > 0)
+    assert np.all(np.isfinite(setup.pool.ref)) and np.all(np.asarray(setup.pool.ref)[:, :4] > 0)
+    assert np.all(np.asarray(setup.pool.ref)[:, 4] == 0)  # no torque limit: no overshoot
     assert setup.batch(5) is setup.train_batch  # pool = batch: the same scenarios at every step
     metrics, status = eqx.filter_jit(lambda o, x, b: o.metrics(x, b, 0.0))(setup.objective, setup.x0, setup.train_batch)
     assert metrics.rms.shape == (2, 3) and np.all(np.asarray(status) == 0) and np.all(np.isfinite(metrics.rms))

@@ -1,15 +1,21 @@
-"""Derivative-free baseline: Nelder–Mead on the same objective, same simulation budget (SPEC §8).
+"""Derivative-free baselines on the same objective and budget (SPEC §8, §13), from maintained libraries.
 
-Runs in the unconstrained coordinates x (so every trial point is admissible),
-with the dimension-adaptive coefficients of Gao & Han (2012): reflection 1,
-expansion 1 + 2/P, contraction 3/4 − 1/(2P), shrink 1 − 1/P for P parameters.
-Each evaluation of J simulates the whole batch (B trajectories), so a budget of
-N simulated trajectories allows ⌊N / B⌋ evaluations.
+- `nelder_mead`: SciPy's Nelder–Mead with the dimension-adaptive coefficients of Gao & Han
+  (2012) (``adaptive=True``), one point per evaluation;
+- `cmaes`: CMA-ES (Hansen's `cma`), its population evaluated as one batch.
+
+Both run in the unconstrained coordinates x (every trial point is admissible) from the same
+start and stop at a budget of evaluations (one evaluation of J simulates the whole training batch:
+B trajectories) or of seconds, whichever comes first. Non-finite values count as +inf.
 """
 
+import time
 from typing import NamedTuple
 
 import numpy as np
+
+#: The derivative-free baselines, by their command-line names.
+BASELINES = ("cmaes", "nelder-mead")
 
 
 class BaselineResult(NamedTuple):
@@ -17,59 +23,86 @@ class BaselineResult(NamedTuple):
     value: float  # J at x
     n_evaluations: int
     history: list  # best J after each evaluation
+    seconds: list  # wall time after each evaluation, s
 
 
-def nelder_mead(f, x0, *, max_evaluations: int, step: float = 0.5) -> BaselineResult:
-    """Minimises f: R^P → R from x0 with at most ``max_evaluations`` calls.
+class _Budget(Exception):
+    pass
 
-    The initial simplex is x0 and x0 + step·e_i. Non-finite values count as +inf.
+
+class _Record:
+    """Best-so-far bookkeeping under a budget of evaluations and seconds."""
+
+    def __init__(self, max_evaluations, max_seconds):
+        if max_evaluations < 1:
+            raise ValueError(f"max_evaluations must be >= 1, got {max_evaluations}")
+        self.max_evaluations, self.max_seconds = max_evaluations, max_seconds
+        self.best, self.x, self.history, self.seconds = np.inf, None, [], []
+        self.t0 = time.perf_counter()
+
+    def left(self) -> int:
+        """Evaluations left (0 once the time is up)."""
+        if time.perf_counter() - self.t0 >= self.max_seconds:
+            return 0
+        return self.max_evaluations - len(self.history)
+
+    def add(self, xs, values) -> np.ndarray:
+        values = np.where(np.isfinite(values), values, np.inf)
+        t = time.perf_counter() - self.t0
+        for x, v in zip(xs, values):
+            if v < self.best:
+                self.best, self.x = float(v), np.array(x, dtype=float)
+            self.history.append(self.best)
+            self.seconds.append(t)
+        return values
+
+    def result(self, x0) -> BaselineResult:
+        x = np.asarray(x0, float) if self.x is None else self.x
+        return BaselineResult(x, self.best, len(self.history), self.history, self.seconds)
+
+
+def nelder_mead(f, x0, *, max_evaluations: int, step: float = 0.5, max_seconds: float = np.inf) -> BaselineResult:
+    """Minimises f: R^P → R from x0 with at most ``max_evaluations`` calls (and ``max_seconds``).
+
+    The initial simplex is x0 and x0 + step·e_i; no convergence tolerance stops it early.
     """
-    x0 = np.asarray(x0, dtype=float)
-    P = x0.size
-    if max_evaluations < 1:
-        raise ValueError(f"max_evaluations must be >= 1, got {max_evaluations}")
-    alpha, beta, gamma, delta = 1.0, 1 + 2 / P, 0.75 - 1 / (2 * P), 1 - 1 / P
-    history, best = [], [np.inf, x0]
+    from scipy.optimize import minimize
 
-    class _Budget(Exception):
-        pass
+    x0 = np.asarray(x0, dtype=float)
+    rec = _Record(max_evaluations, max_seconds)
 
     def F(x):
-        if len(history) >= max_evaluations:
+        if rec.left() <= 0:
             raise _Budget
-        v = float(f(x))
-        v = v if np.isfinite(v) else np.inf
-        if v < best[0]:
-            best[0], best[1] = v, x.copy()
-        history.append(best[0])
-        return v
+        return float(rec.add([x], np.asarray([float(f(x))]))[0])
 
+    simplex = np.vstack([x0, x0 + step * np.eye(x0.size)])
     try:
-        simplex = [x0] + [x0 + step * np.eye(P)[i] for i in range(P)]
-        values = [F(x) for x in simplex]
-        while True:
-            order = np.argsort(values, kind="stable")
-            simplex = [simplex[i] for i in order]
-            values = [values[i] for i in order]
-            centroid = np.mean(simplex[:-1], axis=0)
-            xr = centroid + alpha * (centroid - simplex[-1])
-            fr = F(xr)
-            if fr < values[0]:
-                xe = centroid + beta * (xr - centroid)
-                fe = F(xe)
-                simplex[-1], values[-1] = (xe, fe) if fe < fr else (xr, fr)
-            elif fr < values[-2]:
-                simplex[-1], values[-1] = xr, fr
-            else:
-                outside = fr < values[-1]
-                xc = centroid + gamma * ((xr if outside else simplex[-1]) - centroid)
-                fc = F(xc)
-                if fc < min(fr, values[-1]):
-                    simplex[-1], values[-1] = xc, fc
-                else:
-                    for i in range(1, P + 1):
-                        simplex[i] = simplex[0] + delta * (simplex[i] - simplex[0])
-                        values[i] = F(simplex[i])
+        minimize(F, x0, method="Nelder-Mead", options=dict(
+            adaptive=True, initial_simplex=simplex, maxfev=max_evaluations, maxiter=10 * max_evaluations + 10,
+            xatol=0.0, fatol=0.0))
     except _Budget:
         pass
-    return BaselineResult(best[1], best[0], len(history), history)
+    return rec.result(x0)
+
+
+def cmaes(f_population, x0, *, max_evaluations: int, sigma0: float = 0.5, popsize: int | None = None,
+          seed: int = 0, max_seconds: float = np.inf) -> BaselineResult:
+    """Minimises f from x0 by CMA-ES: ``f_population`` maps λ points (λ, P) to their values (λ,).
+
+    Default population λ = 4 + ⌊3 ln P⌋ (Hansen's); whole generations only, so at most
+    ``max_evaluations`` evaluations (the last generation that fits); ``sigma0`` the initial step in x.
+    """
+    import cma
+
+    x0 = np.asarray(x0, dtype=float)
+    rec = _Record(max_evaluations, max_seconds)
+    opts = dict(seed=seed + 1, verbose=-9, tolx=0, tolfun=0, tolflatfitness=10**9, tolstagnation=10**9)
+    if popsize is not None:
+        opts["popsize"] = popsize
+    es = cma.CMAEvolutionStrategy(x0, sigma0, opts)
+    while rec.left() >= es.popsize:
+        xs = es.ask()
+        values = rec.add(xs, np.asarray(f_population(np.asarray(xs)), dtype=float))
+        es.tell(xs, np.where(np.isfinite(values), values, np.finfo(float).max).tolist())
+    return rec.result(x0)

@@ -19,6 +19,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def _floor_positive(g):
@@ -30,6 +31,11 @@ def _softplus_inv(y):
     return y + jnp.log(-jnp.expm1(-y))
 
 
+def _scale(c):
+    """A scale as a hashable float or tuple of floats (one per joint)."""
+    return float(c) if np.ndim(c) == 0 else tuple(float(v) for v in np.ravel(c))
+
+
 def _float(x):
     """x as a floating array with a strong (not weak) dtype, so jit sees one signature."""
     x = jnp.asarray(x)
@@ -39,16 +45,17 @@ def _float(x):
 
 @dataclasses.dataclass(frozen=True)
 class Positive:
-    """g = c·softplus(x) ∈ (0, ∞), c > 0."""
+    """g = c·softplus(x) ∈ (0, ∞), c > 0 (a float, or one per joint)."""
 
-    scale: float = 1.0
+    scale: float | tuple = 1.0
 
     def forward(self, x):
         x = _float(x)
-        return _floor_positive(self.scale * jax.nn.softplus(x))
+        return _floor_positive(jnp.asarray(self.scale, x.dtype) * jax.nn.softplus(x))
 
     def inverse(self, g):
-        return _softplus_inv(_float(g) / self.scale)
+        g = _float(g)
+        return _softplus_inv(g / jnp.asarray(self.scale, g.dtype))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,17 +74,18 @@ class UnitInterval:
 
 @dataclasses.dataclass(frozen=True)
 class AboveOne:
-    """g = 1 + c·softplus(x) ∈ (1, ∞), c > 0."""
+    """g = 1 + c·softplus(x) ∈ (1, ∞), c > 0 (a float, or one per joint)."""
 
-    scale: float = 1.0
+    scale: float | tuple = 1.0
 
     def forward(self, x):
         x = _float(x)
-        g = 1 + self.scale * jax.nn.softplus(x)
+        g = 1 + jnp.asarray(self.scale, x.dtype) * jax.nn.softplus(x)
         return jnp.maximum(g, jnp.nextafter(jnp.ones((), g.dtype), 2))
 
     def inverse(self, g):
-        return _softplus_inv((_float(g) - 1) / self.scale)
+        g = _float(g)
+        return _softplus_inv((g - 1) / jnp.asarray(self.scale, g.dtype))
 
 
 #: The admissible range of every tunable gain (SPEC §6, §9 names).
@@ -98,6 +106,9 @@ TUNED = {
 #: (measured, with the earlier smoothed-sign training: gradient norms 1e12…1e65); tune them with
 #: ``gains=`` at your own risk.
 DEFAULT_TUNED = {c: tuple(k for k in names if not k.startswith("eta")) for c, names in TUNED.items()}
+#: Gains a controller holds one per joint if asked (eqs. 8, 17): the surface and reaching-law gains
+#: and exponents; the adaptation rates λ (eq. 32) act on norms over the joints and stay shared.
+PER_JOINT = ("theta1", "theta2", "eta1", "eta2", "gamma1", "gamma2", "gamma10", "gamma20")
 
 
 def _bijection(name, g0):
@@ -105,10 +116,10 @@ def _bijection(name, g0):
     if kind is None:
         raise ValueError(f"gain {name!r} is not tunable; tunable: {', '.join(RANGES)}")
     if kind == "positive":
-        return Positive(g0)
+        return Positive(_scale(g0))
     if kind == "unit":
         return UnitInterval()
-    return AboveOne(g0 - 1)
+    return AboveOne(_scale(np.asarray(g0) - 1))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,16 +127,31 @@ class GainSpace:
     """Maps a dict of unconstrained parameters {name: x} to admissible gains {name: g} and back.
 
     Positive gains (and η2 − 1, γ20 − 1) are scaled by their starting values
-    (`from_gains`), so the starting point sits at x = softplus⁻¹(1) for them.
-    Hashable: it may be a static field of a jitted module.
+    (`from_gains`), so the starting point sits at x = softplus⁻¹(1) for them. A per-joint
+    gain is an (n,) parameter mapped elementwise (SPEC §13). Hashable: it may be a static
+    field of a jitted module.
     """
 
     bijections: tuple  # ((name, bijection), ...)
+    shapes: tuple = ()  # (shape, ...) aligned with ``bijections``; () = all shared
 
     @classmethod
-    def from_gains(cls, initial_gains: dict, names=None) -> "GainSpace":
+    def from_gains(cls, initial_gains: dict, names=None, *, per_joint=(), n: int | None = None) -> "GainSpace":
+        """The space of ``names`` (default: all) around ``initial_gains``; the gains in ``per_joint``,
+        and those given one value per joint, get one parameter per joint (n of them)."""
         names = tuple(initial_gains) if names is None else tuple(names)
-        return cls(tuple((k, _bijection(k, float(initial_gains[k]))) for k in names))
+        bijections, shapes = [], []
+        for k in names:
+            g0 = np.asarray(initial_gains[k], float)
+            if k in per_joint or g0.ndim:
+                if n is None:
+                    raise ValueError("per-joint gains need the number of joints n")
+                if k not in PER_JOINT:
+                    raise ValueError(f"gain {k!r} cannot be per joint; per-joint gains: {', '.join(PER_JOINT)}")
+                g0 = np.broadcast_to(g0, (n,))
+            bijections.append((k, _bijection(k, g0)))
+            shapes.append(g0.shape)
+        return cls(tuple(bijections), tuple(shapes))
 
     @property
     def names(self) -> tuple:
@@ -136,5 +162,15 @@ class GainSpace:
         return {k: b.forward(params[k]) for k, b in self.bijections}
 
     def to_params(self, gains: dict) -> dict:
-        """Unconstrained parameters of admissible gains (the inverse map)."""
-        return {k: b.inverse(gains[k]) for k, b in self.bijections}
+        """Unconstrained parameters of admissible gains (the inverse map); a per-joint gain given as
+        one number is that value on every joint."""
+        return {k: jnp.broadcast_to(b.inverse(gains[k]), self.shape(k)) for k, b in self.bijections}
+
+    def shape(self, name) -> tuple:
+        """() for a shared gain, (n,) for a per-joint one."""
+        return dict(zip(self.names, self.shapes)).get(name, ())
+
+    @property
+    def size(self) -> int:
+        """The number of tuned numbers."""
+        return sum(int(np.prod(self.shape(k))) for k in self.names)

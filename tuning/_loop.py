@@ -41,16 +41,17 @@ from afxntsm_jax import CorruptFileError, claim_folder, differing_keys, load_arr
 from afxntsm_jax._checks import is_finite_number
 from afxntsm_jax.plotting import pyplot, save_figure
 
-from ._baseline import nelder_mead
-from ._bijections import DEFAULT_TUNED, TUNED, GainSpace
-from ._objective import Scenarios, Weights, calibrate, make_objective, minibatch, problem_scenarios
+from ._baseline import BASELINES, cmaes, nelder_mead
+from ._bijections import DEFAULT_TUNED, PER_JOINT, TUNED, GainSpace
+from ._objective import OBJECTIVES, Scenarios, Weights, calibrate, make_objective, minibatch, problem_scenarios
 from ._tuner import Tuner, default_optimizer
 
 CHECKPOINT = "checkpoint.npz"
 #: Index of the first held-out scenario of a problem's draws (training uses 0 … pool − 1).
 HELDOUT_START = 2**31
 #: Files a run writes in its output folder.
-OUTPUT_FILES = (CHECKPOINT, "history.json", "history.csv", "loss.png", "gains.png", "result.json", "heldout.parquet")
+OUTPUT_FILES = (CHECKPOINT, "history.json", "history.csv", "loss.png", "gains.png", "result.json", "heldout.parquet",
+                "tuned.json")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,6 +60,9 @@ class TuneConfig:
 
     controller: str = "afxntsm"
     gains: tuple = ()  # names of the tuned gains; () = DEFAULT_TUNED[controller]
+    per_joint: tuple = ()  # tuned gains with one value per joint (and those the problem gives per joint)
+    objective: str = "rms"  # the tracking term of J: rms | peak | cvar (`OBJECTIVES`)
+    cvar_alpha: float = 0.9  # CVaR level α of objective cvar
     links: int = 2
     steps: int = 300
     batch: int = 16
@@ -91,8 +95,6 @@ class TuneConfig:
     def __post_init__(self):
         if self.problem is not None:
             p = afx.Problem.from_dict(self.problem, where="problem")
-            p.gains_for(self.controller if self.controller in TUNED else "afxntsm",
-                        shared="tune shares each gain over the joints")
             if p.n != self.links:
                 raise ValueError(f"links = {self.links} but the problem has {p.n} joints")
             afx.check_sampling(p.system().actuation, self.train_dt)
@@ -103,6 +105,16 @@ class TuneConfig:
         if unknown:
             raise ValueError(f"--gains: {', '.join(unknown)} not tunable for {self.controller}; "
                              f"choose from {', '.join(TUNED[self.controller])}")
+        tuned = self.gains or DEFAULT_TUNED[self.controller]
+        for g in self.per_joint:
+            if g not in PER_JOINT:
+                raise ValueError(f"--per-joint: {g} cannot be per joint; choose from {', '.join(PER_JOINT)}")
+            if g not in tuned:
+                raise ValueError(f"--per-joint: {g} is not tuned (tuned: {', '.join(tuned)}); add it to --gains")
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"--objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
+        if not (is_finite_number(self.cvar_alpha) and 0 <= self.cvar_alpha < 1):
+            raise ValueError(f"--cvar-alpha must be in [0, 1), got {self.cvar_alpha!r}")
         if not (isinstance(self.links, int) and self.links >= 2):
             raise ValueError(f"--links must be an integer >= 2, got {self.links!r}")
         for name in ("steps", "batch", "checkpoint_every", "heldout_batch", "seed"):
@@ -133,11 +145,13 @@ class TuneConfig:
         d = dataclasses.asdict(self)
         d["weights"] = self.weights._asdict()
         d["gains"] = list(self.gains)
+        d["per_joint"] = list(self.per_joint)
         return d
 
     @classmethod
     def from_json(cls, d: dict) -> "TuneConfig":
-        return cls(**{**d, "weights": Weights(**d["weights"]), "gains": tuple(d.get("gains", ()))})
+        return cls(**{**d, "weights": Weights(**d["weights"]), "gains": tuple(d.get("gains", ())),
+                      "per_joint": tuple(d.get("per_joint", ()))})
 
 
 def case2_problem(cfg: TuneConfig) -> afx.Problem:
@@ -160,12 +174,12 @@ class Setup:
 
     def __init__(self, cfg: TuneConfig):
         self.cfg = cfg
-        problem = case2_problem(cfg) if cfg.problem is None else afx.Problem.from_dict(cfg.problem)
-        controller = afx.make_controller(cfg.controller, **problem.gains_for(cfg.controller))
+        self.problem = problem = case2_problem(cfg) if cfg.problem is None else afx.Problem.from_dict(cfg.problem)
+        self.controller = controller = afx.make_controller(cfg.controller, **problem.gains_for(cfg.controller))
         self.system = eqx.tree_at(lambda s: s.controller, problem.system(), controller)
         names = tuple(cfg.gains) or DEFAULT_TUNED[cfg.controller]
         self.initial_gains = {k: v for k, v in afx.gains(controller).items() if k in names}
-        self.space = GainSpace.from_gains(self.initial_gains, names)
+        self.space = GainSpace.from_gains(self.initial_gains, names, per_joint=cfg.per_joint, n=problem.n)
         self.x0 = self.space.to_params(self.initial_gains)
         self.key = jax.random.PRNGKey(cfg.seed)
         draw = lambda size, start: problem_scenarios(problem.scenarios(), size, cfg.seed, controller,  # noqa: E731
@@ -173,7 +187,7 @@ class Setup:
         pool, heldout = draw(cfg.pool or cfg.batch, 0), draw(cfg.heldout_batch, HELDOUT_START)
         train_opts = afx.SimOptions(t1=cfg.train_t1, dt=cfg.train_dt, divergence_bound=cfg.divergence_bound)
         self.objective = make_objective(self.system, self.space, train_opts, cfg.weights, cfg.outlier_factor,
-                                        grad_floor=cfg.grad_floor)
+                                        grad_floor=cfg.grad_floor, objective=cfg.objective, alpha=cfg.cvar_alpha)
         self.pool = calibrate(self.objective, self.x0, pool)
         #: The fixed batch of the derivative-free baseline (and of the reported training loss).
         self.train_batch = self.pool.take(jnp.arange(cfg.batch))
@@ -185,8 +199,19 @@ class Setup:
         """(objective, calibrated batch) of the held-out evaluation."""
         opts = afx.SimOptions(t1=self.cfg.heldout_t1, dt=self.cfg.heldout_dt,
                               divergence_bound=self.cfg.divergence_bound)
-        obj = make_objective(self.system, self.space, opts, self.cfg.weights, self.cfg.outlier_factor)
+        obj = make_objective(self.system, self.space, opts, self.cfg.weights, self.cfg.outlier_factor,
+                             objective=self.cfg.objective, alpha=self.cfg.cvar_alpha)
         return obj, calibrate(obj, self.x0, self.heldout_raw)
+
+    def all_gains(self, params) -> dict:
+        """Every gain of the controller (tuned or not) at ``params``: lists for per-joint gains."""
+        tuned = {k: np.asarray(v).tolist() for k, v in self.space.to_gains(params).items()}
+        return afx.gains(afx.set_gains(self.controller, **tuned))
+
+    def tuned_problem(self, params) -> dict:
+        """The training problem with the controller's gains at ``params`` (a problem file's dict)."""
+        return self.problem.replace({"controller.name": self.cfg.controller,
+                                     "controller.gains": self.all_gains(params)}).to_dict()
 
     def batch(self, k) -> Scenarios:
         """The batch of step k (a pure function of the seed and k)."""
@@ -201,6 +226,12 @@ _minibatch = jax.jit(minibatch, static_argnums=2)
 @eqx.filter_jit
 def _value(objective, params, batch):
     return objective(params, batch, 0.0)[0]
+
+
+@eqx.filter_jit
+def _values(objective, population, batch):
+    """J (exact law) of every member of a population of parameters (leading axis λ), one batch."""
+    return jax.vmap(lambda p: objective(p, batch, 0.0)[0])(population)
 
 
 @eqx.filter_jit
@@ -259,13 +290,23 @@ def write_history(out_dir, history):
     write_text(os.path.join(out_dir, "history.csv"), buf.getvalue())
 
 
-def _row(k, params, metrics, space):
+def flat_gains(gains: dict) -> dict:
+    """{name: float} with a per-joint gain as name_1 … name_n (1-based joints)."""
+    out = {}
+    for k, v in gains.items():
+        v = np.asarray(v, float)
+        out.update({k: float(v)} if v.ndim == 0 else {f"{k}_{j + 1}": float(x) for j, x in enumerate(v)})
+    return out
+
+
+def _row(k, params, metrics, space, seconds):
     terms = np.asarray(metrics["terms"]).tolist()
-    row = dict(step=k, loss=float(metrics["loss"]), rms_ratio=terms[0], energy_ratio=terms[1],
-               peak_torque_ratio=terms[2], chattering_ratio=terms[3],
+    row = dict(step=k, loss=float(metrics["loss"]), tracking_ratio=terms[0], energy_ratio=terms[1],
+               peak_torque_ratio=terms[2], chattering_ratio=terms[3], overshoot_excess=terms[4],
                fail_fraction=float(metrics["fail_fraction"]), grad_kept=float(metrics["grad_kept"]),
-               skipped=int(metrics["skipped"]), grad_norm=float(metrics["grad_norm"]), phi=float(metrics["phi"]))
-    row.update({k: float(v) for k, v in space.to_gains(params).items()})
+               skipped=int(metrics["skipped"]), grad_norm=float(metrics["grad_norm"]), phi=float(metrics["phi"]),
+               seconds=seconds)
+    row.update(flat_gains(space.to_gains(params)))
     return row
 
 
@@ -286,7 +327,10 @@ def checkpoint_to_resume(out_dir, *, resume=False, force=False):
 
 def train(setup: Setup, out_dir, *, checkpoint=None, progress=True):
     """Runs the gradient tuner from step 0 or from ``checkpoint`` (see `checkpoint_to_resume`),
-    checkpointing into ``out_dir``; returns (x_K, history)."""
+    checkpointing into ``out_dir``; returns (x_K, history).
+
+    History rows carry ``seconds``, the training wall time after the step, compilation excluded
+    (the step is compiled by one discarded call first: it is pure, so the run is unchanged)."""
     cfg = setup.cfg
     os.makedirs(out_dir, exist_ok=True)
     if checkpoint is not None:
@@ -296,10 +340,15 @@ def train(setup: Setup, out_dir, *, checkpoint=None, progress=True):
     start = int(state.step)
     from tqdm.auto import tqdm
 
+    if start < cfg.steps:
+        jax.block_until_ready(setup.tuner.step(params, state, setup.batch(start)))
+    seconds = history[-1]["seconds"] if history else 0.0
     bar = tqdm(total=cfg.steps, initial=start, desc="tuning", unit="step", file=sys.stderr, disable=not progress)
     for k in range(start, cfg.steps):
-        new_params, state, metrics = setup.tuner.step(params, state, setup.batch(k))
-        history.append(_row(k, params, metrics, setup.space))
+        t = time.perf_counter()
+        new_params, state, metrics = jax.block_until_ready(setup.tuner.step(params, state, setup.batch(k)))
+        seconds += time.perf_counter() - t
+        history.append(_row(k, params, metrics, setup.space, seconds))
         params = new_params
         bar.update(1)
         bar.set_postfix(loss=f"{history[-1]['loss']:.4f}", kept=f"{history[-1]['grad_kept']:.2f}",
@@ -320,50 +369,72 @@ def _summary(objective, params, batch, evaluated=None):
     return dict(
         rms_mean=mean(np.mean(m.rms, axis=-1)), energy_mean=mean(m.energy),
         peak_torque_mean=mean(np.mean(m.max_abs_u, axis=-1)), chattering_mean=mean(np.mean(m.chattering, axis=-1)),
+        post_fault_peak_mean=mean(np.mean(m.post_fault_peak, axis=-1)),
+        saturated_mean=mean(np.mean(m.saturated_fraction, axis=-1)),
         rms_per_joint=[mean(np.asarray(m.rms)[:, j]) for j in range(m.rms.shape[-1])],
         loss=float(_value(objective, params, batch)), n_failed=int((~ok).sum()),
     )
 
 
-def derivative_free(setup: Setup, budget_trajectories: int):
-    """Nelder–Mead on J (exact law, φ = 0) over a fixed batch of B pool scenarios, ⌊budget / B⌋ evaluations."""
-    names = setup.space.names
+def derivative_free(setup: Setup, method: str, budget_trajectories: int, *, max_seconds=np.inf, seed=None):
+    """Baseline ``method`` (`BASELINES`) on J (exact law, φ = 0) over the fixed training batch of B
+    scenarios, from the tuner's start: ⌊budget / B⌋ evaluations at most (and ``max_seconds``, compilation
+    excluded). Returns (params, `BaselineResult`)."""
+    from jax.flatten_util import ravel_pytree
+
     obj, batch = setup.objective, setup.train_batch
-    to_params = lambda v: {k: jnp.asarray(v[i]) for i, k in enumerate(names)}  # noqa: E731
-    f = lambda v: float(_value(obj, to_params(v), batch))  # noqa: E731
-    x0 = np.array([float(setup.x0[k]) for k in names])
-    res = nelder_mead(f, x0, max_evaluations=budget_trajectories // setup.cfg.batch)
-    return to_params(res.x), res
+    x0, unravel = ravel_pytree(setup.x0)
+    x0 = np.asarray(x0)
+    evaluations = budget_trajectories // setup.cfg.batch
+    if method == "nelder-mead":
+        f = lambda v: float(_value(obj, unravel(jnp.asarray(v)), batch))  # noqa: E731
+        f(x0)  # compile
+        res = nelder_mead(f, x0, max_evaluations=evaluations, max_seconds=max_seconds)
+    elif method == "cmaes":
+        f = lambda X: np.asarray(_values(obj, jax.vmap(unravel)(jnp.asarray(X)), batch))  # noqa: E731
+        popsize = min(4 + int(3 * np.log(x0.size)), max(evaluations, 2))  # Hansen's λ, or what the budget allows
+        f(np.tile(x0, (popsize, 1)))  # compile
+        res = cmaes(f, x0, max_evaluations=evaluations, popsize=popsize, max_seconds=max_seconds,
+                    seed=setup.cfg.seed if seed is None else seed)
+    else:
+        raise ValueError(f"unknown baseline {method!r}; choose from {', '.join(BASELINES)}")
+    return unravel(jnp.asarray(res.x)), res
 
 
 
-def plot_loss(history, path, *, batch, df_history=None, final_exact=None):
-    """J against simulated trajectories: the gradient tuner (J with φ_k) and Nelder–Mead (best so far, φ = 0).
+def plot_loss(history, path, *, batch, baselines=None, final_exact=None):
+    """J against simulated trajectories (left) and training seconds (right): the gradient tuner
+    (J with φ_k) and each derivative-free baseline (best so far, φ = 0).
 
     The J axis spans the bulk of the values; rare spikes above it (a step into a chattering
     region, undone by the next) are clipped, and their count is in the legend."""
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(7, 4.2))
+    baselines = baselines or {}
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
     steps = np.array([r["step"] for r in history])
     loss = np.array([r["loss"] for r in history])
+    seconds = np.array([r.get("seconds", np.nan) for r in history])
     smoothed = any(r["phi"] > 0 for r in history)
-    values = np.concatenate([loss, df_history or []])
+    values = np.concatenate([loss] + [np.asarray(res.history) for res in baselines.values()])
+    values = values[np.isfinite(values)]
     top = max(1.15 * values[0], np.quantile(values, 0.98)) if len(values) else 1.0
     n_clipped = int(np.sum(loss > top))
     label = "gradient (adam), J" + (" with annealed φ" if smoothed else ", exact law")
     label += f" ({n_clipped} spike{'s' * (n_clipped > 1)} above the axis)" if n_clipped else ""
-    ax.plot((steps + 1) * batch, loss, lw=1.3, label=label)
-    if final_exact is not None and len(history):
-        ax.plot([(steps[-1] + 1) * batch], [final_exact], "o", color="C0", label="gradient, final, exact law (φ = 0)")
-    if df_history:
-        n = np.arange(1, len(df_history) + 1) * batch
-        ax.plot(n, df_history, lw=1.3, color="C1", label="Nelder–Mead, best so far, exact law")
-    ax.set_ylim(0.98 * values.min() if len(values) else 0.0, top)
-    ax.set_xlabel("simulated trajectories")
-    ax.set_ylabel("training objective J (dimensionless)")
-    ax.set_title("Gain tuning: objective vs simulation budget")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    for ax, x_tuner, xlabel in ((axes[0], (steps + 1) * batch, "simulated trajectories"),
+                                (axes[1], seconds, "training wall time, s (compilation excluded)")):
+        ax.plot(x_tuner, loss, lw=1.3, label=label)
+        if final_exact is not None and len(history):
+            ax.plot([x_tuner[-1]], [final_exact], "o", color="C0", label="gradient, final, exact law (φ = 0)")
+        for i, (name, res) in enumerate(baselines.items()):
+            x = (np.arange(1, len(res.history) + 1) * batch if ax is axes[0] else np.asarray(res.seconds))
+            ax.plot(x, res.history, lw=1.3, color=f"C{i + 1}", label=f"{name}, best so far, exact law")
+        ax.set_xlabel(xlabel)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylim(0.98 * values.min() if len(values) else 0.0, top)
+    axes[0].set_ylabel("training objective J (dimensionless)")
+    axes[0].legend(fontsize=8)
+    fig.suptitle("Gain tuning: objective vs simulation budget and vs time")
     fig.tight_layout()
     save_figure(fig, path, dpi=120)
 
@@ -373,6 +444,7 @@ def plot_gains(history, final_gains, initial_gains, path):
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.2))
     steps = [r["step"] for r in history] + [len(history)]
+    final_gains, initial_gains = flat_gains(final_gains), flat_gains(initial_gains)
     for k in final_gains:
         ratio = [r[k] / initial_gains[k] for r in history] + [final_gains[k] / initial_gains[k]]
         ax.plot(steps, ratio, lw=1.2, label=k, ls="-" if k.startswith(("theta", "gamma")) else "--")
@@ -381,16 +453,23 @@ def plot_gains(history, final_gains, initial_gains, path):
     ax.set_ylabel("gain / starting gain (dimensionless)")
     ax.set_title("Tuned gains relative to the paper's")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    ax.legend(fontsize=8 if len(final_gains) <= 16 else 6, loc="center left", bbox_to_anchor=(1.01, 0.5),
+              ncol=1 + len(final_gains) // 20)
     fig.tight_layout()
     save_figure(fig, path, dpi=120)
 
 
-def tune(cfg: TuneConfig, out_dir, *, resume=False, progress=True, evaluate=True, force=False) -> dict:
-    """Trains, then (``evaluate``) runs the baseline and the held-out evaluation; writes plots and result.json.
+def tune(cfg: TuneConfig, out_dir, *, resume=False, progress=True, evaluate=True, force=False,
+         baselines=("nelder-mead",)) -> dict:
+    """Trains, then (``evaluate``) runs the ``baselines`` (`BASELINES`, each given the tuner's number of
+    simulated trajectories) and the held-out evaluation; writes plots, result.json and tuned.json (the
+    training problem with the tuned gains: a problem file).
 
     ``out_dir`` is claimed for this configuration before any work (`claim_folder`: a folder of
     another command or run is refused unless ``force``)."""
+    unknown = [b for b in baselines if b not in BASELINES]
+    if unknown:
+        raise ValueError(f"--baselines: unknown {unknown[0]!r}; choose from {', '.join(BASELINES)}")
     t_start = time.time()
     claim_folder(out_dir, "tune", cfg.to_json(), force=force, files=OUTPUT_FILES)
     checkpoint = checkpoint_to_resume(out_dir, resume=resume, force=force)
@@ -399,38 +478,42 @@ def tune(cfg: TuneConfig, out_dir, *, resume=False, progress=True, evaluate=True
     setup = Setup(cfg)
     x, history = train(setup, out_dir, checkpoint=checkpoint, progress=progress)
     n_sim = cfg.steps * cfg.batch
-    gains = lambda p: {k: float(v) for k, v in setup.space.to_gains(p).items()}  # noqa: E731
     result = dict(
-        controller=cfg.controller,
-        initial_gains=dict(setup.initial_gains), tuned_gains=gains(x),
+        controller=cfg.controller, n_parameters=setup.space.size,
+        initial_gains=setup.all_gains(setup.x0), tuned_gains=setup.all_gains(x),
         train_loss=[float(_value(setup.objective, setup.x0, setup.train_batch)),
                     float(_value(setup.objective, x, setup.train_batch))],
-        n_simulations=n_sim, heldout=None, derivative_free=None,
+        n_simulations=n_sim, train_seconds=history[-1]["seconds"] if history else 0.0, heldout=None, baselines={},
     )
-    df_history = None
+    runs = {}
     if evaluate:
-        if progress:
-            print(f"derivative-free baseline (Nelder–Mead, {n_sim} trajectories)...", file=sys.stderr)
-        x_df, res = derivative_free(setup, n_sim)
-        df_history = res.history
-        result["derivative_free"] = dict(gains=gains(x_df), train_loss=res.value,
-                                         n_evaluations=res.n_evaluations,
-                                         n_simulations=res.n_evaluations * cfg.batch)
+        for name in baselines:
+            if progress:
+                print(f"baseline {name} ({n_sim} trajectories)...", file=sys.stderr)
+            x_b, res = derivative_free(setup, name, n_sim)
+            result["baselines"][name] = dict(
+                gains=setup.all_gains(x_b), train_loss=res.value, n_evaluations=res.n_evaluations,
+                n_simulations=res.n_evaluations * cfg.batch, train_seconds=res.seconds[-1] if res.seconds else 0.0,
+                history=res.history, seconds=res.seconds)
+            runs[name] = (x_b, res)
         if progress:
             print(f"held-out evaluation ({cfg.heldout_batch} scenarios, exact law, "
                   f"T = {cfg.heldout_t1:g} s, dt = {cfg.heldout_dt:g} s)...", file=sys.stderr)
         ho, ho_batch = setup.heldout()
-        sets = dict(initial=setup.x0, tuned=x, derivative_free=x_df)
-        evaluated = {name: jax.tree_util.tree_map(np.asarray, _metrics(ho, p, ho_batch)) for name, p in sets.items()}
-        result["heldout"] = {name: _summary(ho, p, ho_batch, evaluated[name]) for name, p in sets.items()}
+        sets = dict(initial=(setup.x0, 0), tuned=(x, n_sim),
+                    **{name: (p, res.n_evaluations * cfg.batch) for name, (p, res) in runs.items()})
+        evaluated = {name: jax.tree_util.tree_map(np.asarray, _metrics(ho, p, ho_batch)) for name, (p, _) in sets.items()}
+        result["heldout"] = {name: dict(_summary(ho, p, ho_batch, evaluated[name]), n_simulations=n)
+                             for name, (p, n) in sets.items()}
         inputs = {"q0": np.asarray(ho_batch.q0), "dq0": np.asarray(ho_batch.dq0), "fault_time": np.asarray(ho_batch.t_f)}
         afx.write_parquet(afx.scenario_table(inputs, {k: v[0] for k, v in evaluated.items()},
                                              {k: v[1] for k, v in evaluated.items()},
                                              {"run_id": afx.identity_hash(cfg.to_json())}),
                           os.path.join(out_dir, "heldout.parquet"))
-    plot_loss(history, os.path.join(out_dir, "loss.png"), batch=cfg.batch, df_history=df_history,
-              final_exact=result["train_loss"][1])
-    plot_gains(history, result["tuned_gains"], setup.initial_gains, os.path.join(out_dir, "gains.png"))
+    plot_loss(history, os.path.join(out_dir, "loss.png"), batch=cfg.batch,
+              baselines={k: r for k, (_, r) in runs.items()}, final_exact=result["train_loss"][1])
+    plot_gains(history, setup.space.to_gains(x), setup.space.to_gains(setup.x0), os.path.join(out_dir, "gains.png"))
+    write_text(os.path.join(out_dir, "tuned.json"), json.dumps(setup.tuned_problem(x), indent=2))
     result["config"] = cfg.to_json()
     result["wall_time_s"] = time.time() - t_start
     write_text(os.path.join(out_dir, "result.json"), json.dumps(result, indent=2, allow_nan=True))

@@ -1,33 +1,42 @@
-"""The tuning objective: scenario batches, per-member costs, failed members masked (SPEC §8).
+"""The tuning objective: scenario batches, per-member costs, failed members masked (SPEC §8, §13).
 
-For gains g(x) (`GainSpace`) and a batch of B scenarios (initial states and
-fault times),
+For gains g(x) (`GainSpace`) and a batch of B scenarios (initial states, fault times, or any
+sampled closed loop), with c_b a member's tracking cost and a superscript 0 its value at the
+starting gains (`calibrate` stores them in the batch as ``ref``):
 
-    J(x) = Σ_b [ok_b r̄_b + (1 − ok_b) w_fail r̄_b⁰] / Σ_b r̄_b⁰
-           + Σ_{k ∈ E, U, C} w_k max(X_k / β_k − 1, 0)²,
-    X_k  = Σ_b [ok_b m_{k,b} + (1 − ok_b) m_{k,b}⁰] / Σ_b m_{k,b}⁰,
+    J(x) = T(c) + Σ_{k ∈ E, U, C} w_k max(X_k / β_k − 1, 0)² + w_S max(S − S⁰, 0),
+    X_k  = Σ_b m_{k,b} / Σ_b m_{k,b}⁰,   S = (1/B) Σ_b Σ_i s_{i,b},
 
-with r̄ the per-joint RMS of e averaged over the joints (the paper's metric),
-and the penalised metrics m_E = E = ∫‖u‖² dt, m_U = Ū the peak |u_i|
-averaged over the joints, m_C = C̄ the chattering index (total variation of
-u_i per second) averaged over the joints (SPEC §5). The superscript 0 marks a
-scenario's own value at the starting gains (`calibrate` stores them in the
-batch as ``ref``), so every term is the batch-mean metric divided by the
-batch-mean metric of the starting gains *on the same scenarios* (low variance
-from one minibatch to the next), J = 1 at the start, and the budgets
-β_k (default 1) say "no more energy / peak torque / chattering than the
-starting gains". Above its budget a penalty grows quadratically, so the gains
-cannot grow without bound.
+with failed members (status ≠ ok) replaced by their reference in every X_k and S. The tracking
+term T is chosen by ``objective``:
 
-A member whose rollout fails (RK4 unstable at large gains: status ≠ ok) costs
-the constant w_fail and contributes *no* gradient: `Objective.value_and_grad`
-forms the gradient member by member and discards a failed member's
-vector-Jacobian product by a select, so inf·0 in its backward pass can never
-reach the batch gradient as NaN (use it rather than `jax.grad` of the value).
+- ``"rms"`` (the paper's): c_b = r̄_b, the per-joint RMS of e averaged over the joints, and
+  T = Σ_b [ok_b c_b + (1 − ok_b) w_fail c_b⁰] / Σ_b c_b⁰;
+- ``"peak"``: c_b the post-fault peak |e_i| averaged over the joints (every training fault must
+  fall inside the training horizon), T as for ``"rms"``;
+- ``"cvar"``: c_b = r̄_b, T = CVaR_α(c) / CVaR_α(c⁰), the mean of the ⌈(1 − α) B⌉ largest
+  per-scenario costs (failed members at w_fail c_b⁰): the robust objective over the scenario
+  distribution.
 
-The sign of the reaching law may be smoothed to s/(|s| + φ) through the
-controllers' ``phi`` field (SPEC §3); φ is an argument (traced), so it can be
-annealed without recompiling. φ = 0 is the exact law.
+The penalised metrics are m_E = E = ∫‖u‖² dt, m_U = Ū the peak |u_i| averaged over the joints,
+m_C = C̄ the chattering index (total variation of u_i per second) averaged over the joints
+(SPEC §5), and s_i the time-mean overshoot of the commanded |u_i| beyond the torque limit,
+relative to it (`Actuation.overshoot`: zero iff the actuator never saturates, and, unlike the
+time saturated, differentiable). Every X_k is a batch-mean metric over the batch-mean metric of
+the starting gains *on the same scenarios* (low variance from one minibatch to the next), so
+J = 1 at the start and the budgets β_k (default 1) say "no more energy / peak torque /
+chattering than the starting gains"; above its budget a penalty grows quadratically, so the
+gains cannot grow without bound. The saturation penalty is exact (linear): no more overshoot
+than the starting gains.
+
+A member whose rollout fails (RK4 unstable at large gains) costs the constant w_fail and
+contributes *no* gradient: `Objective.value_and_grad` forms the gradient member by member and
+discards a failed member's vector-Jacobian product by a select, so inf·0 in its backward pass can
+never reach the batch gradient as NaN (use it rather than `jax.grad` of the value).
+
+The sign of the reaching law may be smoothed to s/(|s| + φ) through the controllers' ``phi``
+field (SPEC §3); φ is an argument (traced), so it can be annealed without recompiling. φ = 0 is
+the exact law.
 """
 
 from typing import NamedTuple
@@ -35,6 +44,7 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 import afxntsm_jax as afx
 from afxntsm_jax._simulate import OK
@@ -42,12 +52,14 @@ from afxntsm_jax._simulate import OK
 from ._bijections import GainSpace
 
 #: Names of the per-member cost terms, in the order of `Objective.terms`.
-TERMS = ("rms", "energy", "peak_torque", "chattering")
+TERMS = ("tracking", "energy", "peak_torque", "chattering", "saturation")
+#: The tracking terms T of J (module docstring).
+OBJECTIVES = ("rms", "peak", "cvar")
 
 
 class Scenarios(NamedTuple):
     """A batch of B scenarios: initial states (B, n), rad and rad/s, fault times t_f (B,), s,
-    ``ref`` (B, 4), each member's raw terms (`TERMS`) at the starting gains (ones until `calibrate`),
+    ``ref`` (B, 5), each member's raw terms (`TERMS`) at the starting gains (ones until `calibrate`),
     and optionally ``system``, each member's own closed loop (a `ClosedLoop` with a leading batch
     axis, from `afx.scenario_systems`; None: the objective's base system with t_f replaced)."""
 
@@ -81,7 +93,8 @@ def minibatch(pool: Scenarios, key, size: int) -> Scenarios:
 
 
 class Weights(NamedTuple):
-    """Penalty weights w_E, w_U, w_C, budgets β_E, β_U, β_C (ratios to the starting gains), cost w_fail."""
+    """Penalty weights w_E, w_U, w_C, budgets β_E, β_U, β_C (ratios to the starting gains), cost w_fail,
+    and the weight w_S of the saturation penalty (per unit of mean relative overshoot)."""
 
     energy: float = 100.0
     peak_torque: float = 100.0
@@ -90,6 +103,7 @@ class Weights(NamedTuple):
     peak_torque_budget: float = 1.0
     chattering_budget: float = 1.0
     failure: float = 10.0
+    saturation: float = 1000.0
 
     def penalty_weights(self):
         return jnp.asarray([self.energy, self.peak_torque, self.chattering])
@@ -117,35 +131,46 @@ def member_metrics(gains, system, q0, dq0, t_f, phi, opts, grad_floor=None):
     return metrics, status
 
 
-def member_terms(metrics):
-    """(r̄, E, Ū, C̄) of one member: the raw cost terms, in the order of `TERMS`."""
-    return jnp.stack([jnp.mean(metrics.rms), metrics.energy, jnp.mean(metrics.max_abs_u),
-                      jnp.mean(metrics.chattering)])
+def member_terms(metrics, objective: str = "rms"):
+    """(c, E, Ū, C̄, Σ_i s_i) of one member: the raw cost terms, in the order of `TERMS`."""
+    tracking = jnp.mean(metrics.post_fault_peak if objective == "peak" else metrics.rms)
+    return jnp.stack([tracking, metrics.energy, jnp.mean(metrics.max_abs_u), jnp.mean(metrics.chattering),
+                      jnp.sum(metrics.overshoot)])
 
 
-def _terms_and_status(gains, system, q0, dq0, t_f, phi, opts, grad_floor):
+def _terms_and_status(gains, system, q0, dq0, t_f, phi, opts, grad_floor, objective):
     metrics, status = member_metrics(gains, system, q0, dq0, t_f, phi, opts, grad_floor)
-    return member_terms(metrics), status
+    return member_terms(metrics, objective), status
 
 
-def _aggregate(raw, status, ref, weights: Weights):
-    """J from the raw terms (B, 4), status (B,) and references (B, 4) of a batch (module docstring)."""
+def cvar(c, alpha: float):
+    """CVaR_α of the values c (B,): the mean of the ⌈(1 − α) B⌉ largest."""
+    k = max(1, int(np.ceil((1 - alpha) * c.shape[0] - 1e-9)))
+    return jnp.mean(jax.lax.top_k(c, k)[0])
+
+
+def _aggregate(raw, status, ref, weights: Weights, objective: str = "rms", alpha: float = 0.9):
+    """J from the raw terms (B, 5), status (B,) and references (B, 5) of a batch (module docstring)."""
     ok = status == OK
     okf = ok.astype(raw.dtype)
     safe = jnp.where(ok[:, None], raw, ref)  # failed members: their reference (neutral)
     total_ref = jnp.sum(ref, axis=0)
-    rms_cost = jnp.sum(jnp.where(ok, safe[:, 0], weights.failure * ref[:, 0])) / total_ref[0]
-    X = jnp.sum(safe[:, 1:], axis=0) / total_ref[1:]
+    cost = jnp.where(ok, safe[:, 0], weights.failure * ref[:, 0])
+    tracking = (cvar(cost, alpha) / cvar(ref[:, 0], alpha) if objective == "cvar"
+                else jnp.sum(cost) / total_ref[0])
+    X = jnp.sum(safe[:, 1:4], axis=0) / total_ref[1:4]
     excess = jnp.maximum(X / weights.budgets() - 1, 0)
-    loss = rms_cost + jnp.sum(weights.penalty_weights() * excess**2)
-    rms_ok = jnp.sum(okf * safe[:, 0]) / jnp.maximum(jnp.sum(okf * ref[:, 0]), jnp.finfo(raw.dtype).tiny)
-    aux = dict(terms=jnp.concatenate([rms_ok[None], X]), fail_fraction=1 - jnp.mean(okf))
+    overshoot = jnp.mean(safe[:, 4] - ref[:, 4])
+    loss = tracking + jnp.sum(weights.penalty_weights() * excess**2) + weights.saturation * jnp.maximum(overshoot, 0)
+    tracking_ok = jnp.sum(okf * safe[:, 0]) / jnp.maximum(jnp.sum(okf * ref[:, 0]), jnp.finfo(raw.dtype).tiny)
+    aux = dict(terms=jnp.concatenate([tracking_ok[None], X, overshoot[None]]), fail_fraction=1 - jnp.mean(okf))
     return loss, aux
 
 
 def _select(keep, tree):
     """Zeroes the members (leading axis) of ``tree`` where ``keep`` is False; a select, so NaN-safe."""
-    return jax.tree_util.tree_map(lambda x: jnp.where(keep, x, jnp.zeros_like(x)), tree)
+    return jax.tree_util.tree_map(
+        lambda x: jnp.where(keep.reshape(keep.shape + (1,) * (x.ndim - 1)), x, jnp.zeros_like(x)), tree)
 
 
 class Objective(eqx.Module):
@@ -153,7 +178,8 @@ class Objective(eqx.Module):
 
     ``system`` is the base closed loop (plant, fault profile and gain, disturbance;
     its controller supplies every gain that is not tuned); ``opts`` the
-    simulation setting; ``outlier_factor`` κ and ``max_member_grad`` G_max the robust-gradient
+    simulation setting; ``objective`` the tracking term (`OBJECTIVES`) and ``alpha`` the CVaR level;
+    ``outlier_factor`` κ and ``max_member_grad`` G_max the robust-gradient
     thresholds (`value_and_grad`); ``grad_floor`` δ the surrogate-gradient floor of the
     fractional powers (values unchanged; δ = 0, the default, gives the exact gradient).
     """
@@ -165,20 +191,25 @@ class Objective(eqx.Module):
     outlier_factor: float = eqx.field(static=True, default=10.0)
     max_member_grad: float = eqx.field(static=True, default=float("inf"))
     grad_floor: float = eqx.field(static=True, default=0.0)
+    objective: str = eqx.field(static=True, default="rms")
+    alpha: float = eqx.field(static=True, default=0.9)
 
     def _member(self, params, q0, dq0, t_f, system, phi):
         gains = self.space.to_gains(params)
         system = self.system if system is None else system
-        return _terms_and_status(gains, system, q0, dq0, t_f, phi, self.opts, self.grad_floor)
+        return _terms_and_status(gains, system, q0, dq0, t_f, phi, self.opts, self.grad_floor, self.objective)
+
+    def aggregate(self, raw, status, ref):
+        return _aggregate(raw, status, ref, self.weights, self.objective, self.alpha)
 
     def terms(self, params, batch: Scenarios, phi=0.0):
-        """Raw terms (B, 4) in the order of `TERMS`, and status (B,), of every member."""
+        """Raw terms (B, 5) in the order of `TERMS`, and status (B,), of every member."""
         return jax.vmap(lambda *m: self._member(params, *m, phi))(batch.q0, batch.dq0, batch.t_f, batch.system)
 
     def __call__(self, params, batch: Scenarios, phi=0.0):
-        """J and aux = {terms: (Σ r̄ / Σ r̄⁰ over ok members, X_E, X_U, X_C), fail_fraction}."""
+        """J and aux = {terms: (Σ c / Σ c⁰ over ok members, X_E, X_U, X_C, S − S⁰), fail_fraction}."""
         raw, status = self.terms(params, batch, phi)
-        return _aggregate(raw, status, batch.ref, self.weights)
+        return self.aggregate(raw, status, batch.ref)
 
     def value_and_grad(self, params, batch: Scenarios, phi=0.0):
         """((J, aux), ∇_x J) with a per-member gradient that is robust by construction.
@@ -200,9 +231,9 @@ class Objective(eqx.Module):
             return raw, status, vjp_fn
 
         raw, status, vjps = jax.vmap(one)(batch.q0, batch.dq0, batch.t_f, batch.system)
-        (loss, aux), ct = jax.value_and_grad(_aggregate, has_aux=True)(raw, status, batch.ref, self.weights)
+        (loss, aux), ct = jax.value_and_grad(self.aggregate, has_aux=True)(raw, status, batch.ref)
         per = jax.vmap(lambda v, c: v(c)[0])(vjps, ct)  # {name: (B,)}
-        stacked = jnp.stack(jax.tree_util.tree_leaves(per), axis=-1)  # (B, P)
+        stacked = jnp.concatenate([x.reshape(x.shape[0], -1) for x in jax.tree_util.tree_leaves(per)], axis=-1)  # (B, P)
         ok = status == OK
         finite = jnp.all(jnp.isfinite(stacked), axis=-1)
         eligible = ok & finite
@@ -227,15 +258,19 @@ class Objective(eqx.Module):
 
 def make_objective(system, space: GainSpace, opts: afx.SimOptions, weights: Weights = Weights(),
                    outlier_factor: float = 10.0, max_member_grad: float = float("inf"),
-                   grad_floor: float = 0.0) -> Objective:
+                   grad_floor: float = 0.0, objective: str = "rms", alpha: float = 0.9) -> Objective:
     """The objective; batches must be `calibrate`d before use."""
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
+    if not 0 <= alpha < 1:
+        raise ValueError(f"cvar alpha must be in [0, 1), got {alpha}")
     if not outlier_factor >= 1:
         raise ValueError(f"outlier_factor must be >= 1, got {outlier_factor}")
     if not max_member_grad > 0:
         raise ValueError(f"max_member_grad must be > 0, got {max_member_grad}")
     if not grad_floor >= 0:
         raise ValueError(f"grad_floor must be >= 0, got {grad_floor}")
-    return Objective(system, space, opts, weights, outlier_factor, max_member_grad, grad_floor)
+    return Objective(system, space, opts, weights, outlier_factor, max_member_grad, grad_floor, objective, alpha)
 
 
 @eqx.filter_jit
@@ -246,12 +281,18 @@ def _raw_terms(objective, params, batch, phi):
 def calibrate(objective: Objective, params, batch: Scenarios, phi=0.0) -> Scenarios:
     """``batch`` with ``ref`` = every member's raw terms at ``params`` (the starting gains).
 
-    Raises ValueError if a member fails there or a reference is not positive.
+    Raises ValueError if a member fails there or a reference is not positive (the saturation
+    reference may be 0: an actuator that never saturates).
     """
     raw, status = _raw_terms(objective, params, batch, phi)
     if not bool(jnp.all(status == OK)):
         raise ValueError(f"the starting gains fail (status != ok) on {int(jnp.sum(status != OK))} calibration scenarios")
-    bad = ~(raw > 0)
+    if objective.objective == "peak" and not bool(jnp.all(jnp.isfinite(raw[:, 0]))):
+        t_f = np.asarray(batch.t_f)
+        raise ValueError(f"objective peak needs every fault inside the horizon T = {objective.opts.t1:g} s; "
+                         f"faults are drawn up to t = {np.max(t_f[np.isfinite(t_f)], initial=0):g} s "
+                         f"(lengthen the training horizon)")
+    bad = ~(raw[:, :4] > 0)
     if bool(jnp.any(bad)):
         name = TERMS[int(jnp.argmax(jnp.any(bad, axis=0)))]
         raise ValueError(f"reference {name} must be > 0 at the starting gains on every scenario")

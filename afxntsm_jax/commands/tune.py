@@ -8,10 +8,11 @@ from ._common import add_out_option, add_problem_options, count, load_problem_ar
 def add_parser(sub):
     p = sub.add_parser(
         "tune", help="tune controller gains by gradient through the simulator",
-        description="Tune the gains by adam through the simulator over a batch of Case-2 scenarios, then "
-        "compare the paper gains, the tuned gains and a Nelder-Mead baseline (same number of simulated "
-        "trajectories) on held-out scenarios with the exact law.")
-    from tuning import TuneConfig
+        description="Tune the gains by adam through the simulator over a batch of scenarios (Case 2, or "
+        "the problem file's scenario distribution), then compare the starting gains, the tuned gains and "
+        "derivative-free baselines (CMA-ES, Nelder-Mead; the same number of simulated trajectories) on "
+        "held-out scenarios with the exact law. DIR/tuned.json is the problem with the tuned gains.")
+    from tuning import BASELINES, OBJECTIVES, PER_JOINT, TuneConfig
 
     d = TuneConfig()  # the defaults, stated once
     p.add_argument("--steps", type=count, default=d.steps, help=f"optimiser steps (default {d.steps})")
@@ -30,6 +31,17 @@ def add_parser(sub):
     p.add_argument("--gains", default="", metavar="NAMES",
                    help="comma-separated gains to tune (default: theta1,theta2,gamma1,gamma2,gamma10,gamma20 and, "
                    "for afxntsm, lambda1..3; eta1, eta2 may be added)")
+    p.add_argument("--per-joint", default="", metavar="NAMES",
+                   help="comma-separated tuned gains with one value per joint (from "
+                   f"{','.join(PER_JOINT)}; gains the problem gives per joint are always per joint)")
+    p.add_argument("--objective", choices=OBJECTIVES, default=d.objective,
+                   help="tracking term of J: rms (mean RMS, the paper's), peak (post-fault peak |e|), cvar "
+                   f"(CVaR of the per-scenario RMS at --cvar-alpha) (default {d.objective})")
+    p.add_argument("--cvar-alpha", type=float, default=d.cvar_alpha, metavar="ALPHA",
+                   help=f"CVaR level: the mean of the worst (1 - ALPHA) of the scenarios (default {d.cvar_alpha:g})")
+    p.add_argument("--baselines", default="nelder-mead", metavar="NAMES",
+                   help=f"comma-separated derivative-free baselines from {','.join(BASELINES)}, or none "
+                   "(default nelder-mead)")
     p.add_argument("--lr", type=positive, default=d.learning_rate,
                    help=f"adam learning rate at step 0, cosine-decayed to {d.lr_final_fraction:g} of it at the last "
                    f"step (default {d.learning_rate:g})")
@@ -66,6 +78,8 @@ def run(args):
     from tuning import TuneConfig, tune
 
     d = TuneConfig()
+    names = lambda text: tuple(g.strip() for g in text.split(",") if g.strip())  # noqa: E731
+    baselines = () if args.baselines.strip() == "none" else names(args.baselines)
     problem = None
     if args.problem or args.case or args.param:  # training and held-out scenarios drawn from the problem
         problem = load_problem_args(args)
@@ -76,7 +90,8 @@ def run(args):
                                        else default)
     cfg = TuneConfig(
         controller=args.controller or (problem.controller["name"] if problem else d.controller),
-        gains=tuple(g.strip() for g in args.gains.split(",") if g.strip()),
+        gains=names(args.gains), per_joint=names(args.per_joint), objective=args.objective,
+        cvar_alpha=args.cvar_alpha,
         links=problem.n if problem else args.links, steps=args.steps, batch=args.batch, pool=args.pool,
         seed=args.seed, learning_rate=args.lr,
         phi0=args.phi0, phi1=args.phi1, train_t1=args.train_t_final, train_dt=args.train_dt,
@@ -86,18 +101,22 @@ def run(args):
         weights=TuneConfig().weights._replace(energy_budget=args.energy_budget),
     )
     res = tune(cfg, args.out, resume=args.resume, progress=not args.quiet, evaluate=not args.no_eval,
-               force=args.force)
-    out = {k: res[k] for k in ("initial_gains", "tuned_gains", "train_loss", "heldout", "n_simulations")}
-    out["derivative_free"] = res["derivative_free"]
+               force=args.force, baselines=baselines)
+    out = {k: res[k] for k in ("n_parameters", "initial_gains", "tuned_gains", "train_loss", "heldout",
+                               "n_simulations", "train_seconds")}
+    out["baselines"] = {k: {f: v for f, v in b.items() if f not in ("history", "seconds")}
+                        for k, b in res["baselines"].items()}
     out["out"] = args.out
     out["wall_time_s"] = res["wall_time_s"]
     if args.json:
         print_json(out)
     else:
-        print(f"train loss {res['train_loss'][0]:.4f} -> {res['train_loss'][1]:.4f}; wrote {args.out}")
+        print(f"train loss {res['train_loss'][0]:.4f} -> {res['train_loss'][1]:.4f} ({res['n_parameters']} "
+              f"numbers tuned); wrote {args.out} (tuned gains as a problem: {args.out}/tuned.json)")
         if res["heldout"]:
             for name, h in res["heldout"].items():
-                print(f"held-out {name:16s} RMS {h['rms_mean']:.5f} rad, energy {h['energy_mean']:.1f}, "
-                      f"J {h['loss']:.4f}, failed {h['n_failed']}")
+                print(f"held-out {name:12s} RMS {h['rms_mean']:.5f} rad, energy {h['energy_mean']:.1f}, "
+                      f"saturated {100 * h['saturated_mean']:.2f} % of T, J {h['loss']:.4f}, failed {h['n_failed']}, "
+                      f"{h['n_simulations']} trajectories")
     sys.stderr.flush()
     return 0
