@@ -14,9 +14,14 @@ both sides) and no cap on trajectories. Writes, in ``--out``:
 
     python -m experiments.tuning_scale --problem examples/robots/ur5_tune.toml \\
         --per-joint theta1,theta2,gamma1,gamma2 --seeds 0,1,2 --out runs/tuning-ur5
+
+With ``--pareto B1,B2,...`` it sweeps the energy budget β_E instead (the tuner alone, seed 0 of
+``--seeds``): ``pareto.png`` (held-out mean RMS against held-out energy, the starting gains
+marked) and ``pareto.csv``.
 """
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -36,9 +41,13 @@ def reach(history, target, batch):
     return None, None
 
 
-def run_seed(cfg, out, seed, baselines):
-    import dataclasses
+def tuning_summary(objective, params, batch):
+    from tuning._loop import _summary
 
+    return _summary(objective, params, batch)
+
+
+def run_seed(cfg, out, seed, baselines):
     import tuning
 
     cfg = dataclasses.replace(cfg, seed=seed)
@@ -46,9 +55,11 @@ def run_seed(cfg, out, seed, baselines):
     res = tuning.tune(cfg, folder, resume=True, progress=True, baselines=baselines, force=True)
     history = json.load(open(os.path.join(folder, "history.json")))
     setup = tuning.Setup(cfg)
-    _, eq = tuning.derivative_free(setup, "cmaes", 10**9, max_seconds=res["train_seconds"])
+    x, eq = tuning.derivative_free(setup, "cmaes", 10**9, max_seconds=res["train_seconds"])
+    ho, ho_batch = setup.heldout()
     equal_time = dict(train_loss=eq.value, n_simulations=eq.n_evaluations * cfg.batch,
-                      train_seconds=eq.seconds[-1] if eq.seconds else 0.0, history=eq.history, seconds=eq.seconds)
+                      train_seconds=eq.seconds[-1] if eq.seconds else 0.0, history=eq.history, seconds=eq.seconds,
+                      gains=setup.all_gains(x), heldout=tuning_summary(ho, x, ho_batch))
     with open(os.path.join(out, f"cmaes_equal_time_seed{seed}.json"), "w") as f:
         json.dump(equal_time, f)
     return res, history, equal_time
@@ -66,8 +77,10 @@ def summarize(results, batch):
                              energy_mean=h["energy_mean"], saturated_mean=h["saturated_mean"],
                              post_fault_peak_mean=h["post_fault_peak_mean"], loss=h["loss"], train_loss=train,
                              n_simulations=h["n_simulations"], train_seconds=seconds))
-        rows.append(dict(seed=seed, method="cmaes-equal-time", n_parameters=res["n_parameters"], rms_mean=None,
-                         energy_mean=None, saturated_mean=None, post_fault_peak_mean=None, loss=None,
+        h = equal_time["heldout"]
+        rows.append(dict(seed=seed, method="cmaes-equal-time", n_parameters=res["n_parameters"], rms_mean=h["rms_mean"],
+                         energy_mean=h["energy_mean"], saturated_mean=h["saturated_mean"],
+                         post_fault_peak_mean=h["post_fault_peak_mean"], loss=h["loss"],
                          train_loss=equal_time["train_loss"], n_simulations=equal_time["n_simulations"],
                          train_seconds=equal_time["train_seconds"]))
         if "cmaes" in res["baselines"]:
@@ -114,6 +127,45 @@ def plot(results, batch, path):
     save_figure(fig, path, dpi=130)
 
 
+def pareto(cfg, out, budgets):
+    """Held-out (mean RMS, energy, time saturated) of the gains tuned at each energy budget β_E."""
+    import dataclasses
+
+    import pandas as pd
+
+    import tuning
+    from afxntsm_jax.plotting import pyplot, save_figure
+
+    rows = []
+    for beta in budgets:
+        c = dataclasses.replace(cfg, weights=cfg.weights._replace(energy_budget=beta))
+        res = tuning.tune(c, os.path.join(out, f"budget{beta:g}"), resume=True, force=True, baselines=())
+        for method in ("initial", "tuned"):
+            h = res["heldout"][method]
+            rows.append(dict(energy_budget=beta, method=method, rms_mean=h["rms_mean"], energy_mean=h["energy_mean"],
+                             saturated_mean=h["saturated_mean"], loss=h["loss"]))
+    df = pd.DataFrame(rows)
+    df.to_csv(os.path.join(out, "pareto.csv"), index=False)
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    tuned = df[df.method == "tuned"].sort_values("energy_mean")
+    ax.plot(tuned.energy_mean, tuned.rms_mean, "o-", label="tuned, held-out")
+    for _, r in tuned.iterrows():
+        ax.annotate(f"β_E = {r.energy_budget:g}", (r.energy_mean, r.rms_mean), fontsize=7, xytext=(4, 4),
+                    textcoords="offset points")
+    start = df[df.method == "initial"].iloc[0]
+    ax.plot([start.energy_mean], [start.rms_mean], "s", color="k", label="starting gains")
+    ax.set_xlabel("held-out mean control energy ∫‖u‖² dt, N²·m²·s")
+    ax.set_ylabel("held-out mean RMS of e, rad")
+    ax.set_title("Tracking against energy: the energy budget swept")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, os.path.join(out, "pareto.png"), dpi=130)
+    print(df.to_string(index=False))
+    return df
+
+
 def main(argv=None):
     from afxntsm_jax.cli import configure_xla_cpu
 
@@ -125,19 +177,22 @@ def main(argv=None):
     import tuning
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--problem", required=True)
+    ap.add_argument("--problem", required=True, help="a problem file, or case2: the paper's Case 2 with the "
+                    "tuner's default spreads of q(0), q̇(0) and t_f")
     ap.add_argument("--per-joint", default="")
     ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--steps", type=int, default=150)
+    ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--train-t-final", type=float, default=2.0)
     ap.add_argument("--heldout-batch", type=int, default=32)
     ap.add_argument("--lr", type=float, default=0.1)
     ap.add_argument("--objective", default="rms")
     ap.add_argument("--baselines", default="cmaes,nelder-mead")
+    ap.add_argument("--pareto", default="", metavar="BUDGETS", help="sweep these energy budgets instead")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
-    problem = afx.load_problem(args.problem)
+    problem = (tuning.case2_problem(tuning.TuneConfig()) if args.problem == "case2"
+               else afx.load_problem(args.problem))
     names = lambda s: tuple(x for x in s.split(",") if x)  # noqa: E731
     cfg = tuning.TuneConfig(
         problem=problem.to_dict(), links=problem.n, controller=problem.controller["name"],
@@ -145,6 +200,9 @@ def main(argv=None):
         heldout_batch=args.heldout_batch, heldout_t1=problem.run["t_final"], heldout_dt=problem.run["dt"],
         learning_rate=args.lr, objective=args.objective, checkpoint_every=10)
     os.makedirs(args.out, exist_ok=True)
+    if args.pareto:
+        pareto(dataclasses.replace(cfg, seed=int(names(args.seeds)[0])), args.out, [float(b) for b in names(args.pareto)])
+        return 0
     results = {}
     for seed in map(int, names(args.seeds)):
         print(f"seed {seed}", file=sys.stderr)

@@ -80,10 +80,16 @@ def _config(sandbox, name, text):
 
 
 def _forge_checkpoint(sandbox, new, edit):
+    """A copy of the finished run whose checkpoint is rewritten by the library's own writer (valid
+    checksum) after ``edit(params, state)``."""
+    import tuning
+
     out = _copy(sandbox, "tune_done", new)
-    arrays, meta = afx.load_arrays(out / "checkpoint.npz")
-    edit(arrays, meta)
-    afx.save_arrays(out / "checkpoint.npz", arrays, {k: v for k, v in meta.items() if k not in ("format", "sha256")})
+    _, meta = afx.load_arrays(out / "checkpoint.npz")
+    cfg = tuning.TuneConfig.from_json(meta["config"])
+    params, state, history = tuning.read_checkpoint(out / "checkpoint.npz", cfg)
+    params, state = edit(params, state)
+    tuning.save_checkpoint(out, cfg, params, state, history)
     return str(out)
 
 
@@ -197,6 +203,10 @@ CASES = [
     ("tune-steps-zero", [*TUNE, "--steps", "0", "--out", "o"], 2, ["--steps", "0"], "o"),
     ("tune-pool-small", [*TUNE, "--batch", "4", "--pool", "2", "--out", "o"], 2, ["pool", "2"], "o"),
     ("tune-gains-unknown", [*TUNE, "--gains", "eta3", "--out", "o"], 2, ["eta3"], "o"),
+    ("tune-baseline-unknown", [*TUNE, "--baselines", "cmaes,pso", "--out", "o"], 2, ["--baselines", "pso"], "o"),
+    ("tune-per-joint-lambda", [*TUNE, "--per-joint", "lambda1", "--out", "o"], 2, ["--per-joint", "lambda1"], "o"),
+    ("tune-cvar-alpha", [*TUNE, "--objective", "cvar", "--cvar-alpha", "1", "--out", "o"], 2, ["--cvar-alpha", "1"],
+     "o"),
     ("tune-dt-not-dividing", [*TUNE, "--train-dt", "0.03", "--out", "o"], 2, ["t_final = 0.05", "dt = 0.03"], "o"),
     ("tune-out-file", [*TUNE, "--out", "a_file"], 2, ["a_file", "not a folder"], None),
     ("tune-out-mc", lambda s: [*TUNE, "--out", str(_copy(s, "mc_done", "mc_for_tune"))], 2,
@@ -213,7 +223,7 @@ CASES = [
     ("tune-ckpt-pickle", lambda s: [*TUNE, "--resume", "--out", _damage(s, "tune_pickle", "pickle")], 2,
      ["tune_pickle", "checkpoint.npz"], "tune_pickle"),
     ("tune-ckpt-nan", lambda s: [*TUNE, "--resume", "--out", _forge_checkpoint(
-        s, "tune_nan", lambda a, m: a.update(x_theta1=np.full_like(a["x_theta1"], np.nan)))], 2,
+        s, "tune_nan", lambda x, state: ({**x, "theta1": np.nan * x["theta1"]}, state))], 2,
      ["tune_nan", "non-finite", "x_theta1"], "tune_nan"),
     ("tune-ckpt-altered", lambda s: [*TUNE, "--resume", "--out", _copy(s, "tune_done", "tune_alt").as_posix()],
      2, ["tune_alt", "checksum"], "tune_alt"),
@@ -232,7 +242,8 @@ def _alter_checkpoint_values(out):
     p = os.path.join(out, "checkpoint.npz")
     with np.load(p) as z:
         arrays = {k: z[k] for k in z.files}
-    arrays["x_theta1"] = arrays["x_theta1"] + 1.0
+    arrays["tree"] = arrays["tree"].copy()
+    arrays["tree"][-1] ^= 1  # one bit of the serialised state
     with open(p, "wb") as f:
         np.savez(f, **arrays)
 

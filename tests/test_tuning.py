@@ -167,9 +167,10 @@ def limited_setup():
     per = GainSpace.from_gains(g0, ("theta1", "gamma1", "lambda1"), per_joint=("theta1", "gamma1"), n=2)
     shared = GainSpace.from_gains(g0, ("theta1", "gamma1", "lambda1"))
     w = tuning.Weights(peak_torque=0.0, chattering=0.0)
-    objs = {name: tuning.make_objective(system, space, opts, w, objective=o)
-            for name, space, o in (("per", per, "rms"), ("shared", shared, "rms"), ("cvar", per, "cvar"),
-                                   ("peak", per, "peak"))}
+    objs = {name: tuning.make_objective(system, space, opts, w._replace(saturation=ws), objective=o)
+            for name, space, o, ws in (("per", per, "rms", 1e3), ("shared", shared, "rms", 1e3),
+                                       ("cvar", per, "cvar", 1e3), ("peak", per, "peak", 1e3),
+                                       ("smooth", per, "rms", 0.0))}
     batches = {k: tuning.calibrate(o, o.space.to_params(g0), raw) for k, o in objs.items()}
     vg = eqx.filter_jit(lambda o, x, b: o.value_and_grad(x, b, 0.0))
     val = eqx.filter_jit(lambda o, x, b: o(x, b, 0.0)[0])
@@ -177,26 +178,46 @@ def limited_setup():
 
 
 def test_per_joint_gradient_sums_to_the_shared_one_and_matches_differences(limited_setup):
-    """At equal per-joint values, ∂J/∂x (shared) = Σ_j ∂J/∂x_j (chain rule), to 1e-10 relative; each
-    per-joint component against central differences (h = 1e-5) at rtol 1e-5; the saturation penalty
-    is active there (the gains grown 30 %: more overshoot than at the start)."""
+    """At equal per-joint values, ∂J/∂x (shared) = Σ_j ∂J/∂x_j (chain rule), to 1e-10 relative, with the
+    saturation penalty active (the gains grown 30 %: longer at the limit than at the start); each
+    per-joint component against central differences (h = 1e-5) at rtol 1e-5 where J is smooth (no
+    saturation penalty: the time saturated is piecewise constant, its derivative a surrogate's)."""
     objs, batches, g0, vg, val = limited_setup
-    per, shared = objs["per"], objs["shared"]
+    per, shared, smooth = objs["per"], objs["shared"], objs["smooth"]
     xs = {k: v + 0.26 for k, v in shared.space.to_params(g0).items()}  # softplus(0.54 + 0.26) ≈ 1.3 softplus(0.54)
     xp = {k: jnp.broadcast_to(v, per.space.shape(k)) for k, v in xs.items()}
     (ls, aux_s), gs = vg(shared, xs, batches["shared"])
     (lp, aux_p), gp = vg(per, xp, batches["per"])
-    assert float(aux_p["terms"][4]) > 0  # more overshoot than the starting gains
+    assert float(aux_p["terms"][4]) > 0  # longer saturated than the starting gains
     assert_allclose(lp, ls, rtol=1e-13, atol=0)
     for k in xs:
         assert_allclose(np.sum(gp[k]), gs[k], rtol=1e-10, atol=1e-14, err_msg=k)
+    (_, _), g = vg(smooth, xp, batches["smooth"])
     h = 1e-5
     for k in ("theta1", "gamma1"):
         for j in range(2):
             e = jnp.zeros(2).at[j].set(h)
-            fd = (float(val(per, {**xp, k: xp[k] + e}, batches["per"]))
-                  - float(val(per, {**xp, k: xp[k] - e}, batches["per"]))) / (2 * h)
-            assert_allclose(gp[k][j], fd, rtol=1e-5, atol=1e-9, err_msg=f"{k}[{j}]")
+            fd = (float(val(smooth, {**xp, k: xp[k] + e}, batches["smooth"]))
+                  - float(val(smooth, {**xp, k: xp[k] - e}, batches["smooth"]))) / (2 * h)
+            assert_allclose(g[k][j], fd, rtol=1e-5, atol=1e-9, err_msg=f"{k}[{j}]")
+
+
+def test_saturation_penalty_value_is_time_saturated_and_gradient_the_overshoots(limited_setup):
+    """S (the batch-mean time saturated) in the value; w_S ∂ō/∂x (the mean relative overshoot) in the
+    gradient, where the penalty is active: J − J_smooth and ∇J − ∇J_smooth against them, to 1e-12."""
+    objs, batches, g0, vg, val = limited_setup
+    per, smooth = objs["per"], objs["smooth"]
+    x = {k: jnp.broadcast_to(v + 0.26, per.space.shape(k)) for k, v in per.space.to_params(g0).items()}
+    (lp, _), gp = vg(per, x, batches["per"])
+    (ls, _), g_s = vg(smooth, x, batches["smooth"])
+    m, _ = per.metrics(x, batches["per"])
+    S = float(np.mean(np.mean(np.asarray(m.saturated_fraction), axis=-1)))
+    assert_allclose(lp - ls, per.weights.saturation * (S - float(jnp.mean(batches["per"].ref[:, 4]))),
+                    rtol=1e-12, atol=0)
+    mean_overshoot = lambda x: jnp.mean(per.metrics(x, batches["per"])[0].overshoot)  # noqa: E731
+    d = jax.grad(mean_overshoot)(x)
+    for k in x:
+        assert_allclose(gp[k] - g_s[k], per.weights.saturation * d[k], rtol=1e-9, atol=1e-12, err_msg=k)
 
 
 def test_every_objective_is_one_at_the_start_and_penalises_overshoot(limited_setup):
@@ -209,7 +230,7 @@ def test_every_objective_is_one_at_the_start_and_penalises_overshoot(limited_set
     x = {k: v + 0.26 for k, v in o.space.to_params(g0).items()}
     raw, status = o.terms(x, batches["per"])
     loss, aux = o(x, batches["per"])
-    excess = float(jnp.mean(raw[:, 4] - batches["per"].ref[:, 4]))
+    excess = float(jnp.mean(raw[:, 4]) - o.weights.saturation_budget * jnp.mean(batches["per"].ref[:, 4]))
     assert excess > 0 and float(jnp.max(batches["per"].ref[:, 4])) > 0  # the limit is reached at the start too
     tracking = float(jnp.sum(raw[:, 0]) / jnp.sum(batches["per"].ref[:, 0]))
     energy = float(jnp.sum(raw[:, 1]) / jnp.sum(batches["per"].ref[:, 1]))
@@ -340,7 +361,7 @@ def test_cli_tune_sigkill_then_resume_equals_uninterrupted(full_run, tmp_path):
     proc.send_signal(signal.SIGKILL)
     assert proc.wait(30) == -signal.SIGKILL
     done = len(tuning.read_checkpoint(ckpt, tuning.TuneConfig(
-        steps=60, batch=2, pool=4, train_t1=1.0, train_dt=5e-3, checkpoint_every=3, per_joint=("theta1",)))[1])
+        steps=60, batch=2, pool=4, train_t1=1.0, train_dt=5e-3, checkpoint_every=3, per_joint=("theta1",)))[2])
     assert 0 < done < 60  # killed mid-run
 
     resumed = subprocess.run(args + ["--resume"], capture_output=True, text=True, env=env, timeout=300)

@@ -12,7 +12,7 @@
 from ._baseline import BASELINES, BaselineResult, cmaes, nelder_mead
 from ._bijections import DEFAULT_TUNED, PER_JOINT, RANGES, TUNED, AboveOne, GainSpace, Positive, UnitInterval
 from ._loop import (
-    CHECKPOINT, case2_problem, derivative_free, flat_gains, Setup, TuneConfig, checkpoint_to_resume, load_checkpoint,
+    CHECKPOINT, case2_problem, derivative_free, flat_gains, Setup, TuneConfig, checkpoint_to_resume,
     read_checkpoint, save_checkpoint, train, tune,
 )
 from ._objective import (

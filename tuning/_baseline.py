@@ -2,7 +2,7 @@
 
 - `nelder_mead`: SciPy's Nelder–Mead with the dimension-adaptive coefficients of Gao & Han
   (2012) (``adaptive=True``), one point per evaluation;
-- `cmaes`: CMA-ES (Hansen's `cma`), its population evaluated as one batch.
+- `cmaes`: CMA-ES (Hansen's `cma`), ask/tell, one population per call of ``f_population``.
 
 Both run in the unconstrained coordinates x (every trial point is admissible) from the same
 start and stop at a budget of evaluations (one evaluation of J simulates the whole training batch:

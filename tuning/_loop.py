@@ -11,15 +11,16 @@ adam with a cosine-decayed learning rate (0.2 → 0.002 by default). The law tra
 is the exact one by default (φ0 = φ1 = 0; its fractional powers with the surrogate
 gradient δ of ``grad_floor``); φ0, φ1 > 0 train the smoothed sign s/(|s| + φ), φ
 annealed from φ0 to φ1. The energy penalty is softer than the others (w_E = 10) and
-its budget β_E = 0.97 leaves a margin for unseen scenarios. Evaluation: the exact
+its budget β_E = 0.97 leaves a margin for unseen scenarios, as β_S = 0.9 does for the time
+saturated (under a torque limit). Evaluation: the exact
 law (φ = 0) on a held-out batch drawn with another key, at the paper setting
 (T = 10 s, dt = 1e-3 s), for the starting gains, the tuned gains and the
 derivative-free baseline given the same number of simulated trajectories.
 
-A checkpoint (``checkpoint.npz``: x_k, the optax state, k, the history and the
-configuration) is written every ``checkpoint_every`` steps to a temporary file
-then moved into place with `os.replace`, so a kill at any time leaves either the
-previous or the next checkpoint. Batches are pure functions of the seed and the
+A checkpoint (``checkpoint.npz``: x_k and the `TunerState` (k, the optax state) serialised by
+`equinox.tree_serialise_leaves`, the history and the configuration) is written every
+``checkpoint_every`` steps to a temporary file then moved into place with `os.replace`, so a
+kill at any time leaves either the previous or the next checkpoint. Batches are pure functions of the seed and the
 step is deterministic, so a resumed run reproduces an uninterrupted one exactly.
 """
 
@@ -44,7 +45,7 @@ from afxntsm_jax.plotting import pyplot, save_figure
 from ._baseline import BASELINES, cmaes, nelder_mead
 from ._bijections import DEFAULT_TUNED, PER_JOINT, TUNED, GainSpace
 from ._objective import OBJECTIVES, Scenarios, Weights, calibrate, make_objective, minibatch, problem_scenarios
-from ._tuner import Tuner, default_optimizer
+from ._tuner import Tuner, TunerState, default_optimizer
 
 CHECKPOINT = "checkpoint.npz"
 #: Index of the first held-out scenario of a problem's draws (training uses 0 … pool − 1).
@@ -83,7 +84,7 @@ class TuneConfig:
     t_f_min: float = 1.0
     t_f_max: float = 3.0
     checkpoint_every: int = 10
-    weights: Weights = Weights(energy=10.0, energy_budget=0.97)
+    weights: Weights = Weights(energy=10.0, energy_budget=0.97, saturation_budget=0.9)
     outlier_factor: float = 10.0
     grad_floor: float = 1e-3
     divergence_bound: float = 1e3
@@ -169,18 +170,26 @@ def case2_problem(cfg: TuneConfig) -> afx.Problem:
                                    "fault_time": {"dist": "uniform", "low": cfg.t_f_min, "high": cfg.t_f_max}}})
 
 
+def _start(cfg: TuneConfig):
+    """(problem, controller, gain space, x0, optimiser) of a run: everything but the simulations."""
+    problem = case2_problem(cfg) if cfg.problem is None else afx.Problem.from_dict(cfg.problem)
+    controller = afx.make_controller(cfg.controller, **problem.gains_for(cfg.controller))
+    names = tuple(cfg.gains) or DEFAULT_TUNED[cfg.controller]
+    initial = {k: v for k, v in afx.gains(controller).items() if k in names}
+    space = GainSpace.from_gains(initial, names, per_joint=cfg.per_joint, n=problem.n)
+    optimizer = default_optimizer(cfg.learning_rate, cfg.max_grad_norm, cfg.steps, cfg.lr_final_fraction)
+    return problem, controller, space, space.to_params(initial), optimizer
+
+
 class Setup:
     """The objects a run needs, rebuilt identically from a `TuneConfig`."""
 
     def __init__(self, cfg: TuneConfig):
         self.cfg = cfg
-        self.problem = problem = case2_problem(cfg) if cfg.problem is None else afx.Problem.from_dict(cfg.problem)
-        self.controller = controller = afx.make_controller(cfg.controller, **problem.gains_for(cfg.controller))
+        self.problem, self.controller, self.space, self.x0, optimizer = _start(cfg)
+        problem, controller = self.problem, self.controller
         self.system = eqx.tree_at(lambda s: s.controller, problem.system(), controller)
-        names = tuple(cfg.gains) or DEFAULT_TUNED[cfg.controller]
-        self.initial_gains = {k: v for k, v in afx.gains(controller).items() if k in names}
-        self.space = GainSpace.from_gains(self.initial_gains, names, per_joint=cfg.per_joint, n=problem.n)
-        self.x0 = self.space.to_params(self.initial_gains)
+        self.initial_gains = {k: v for k, v in afx.gains(controller).items() if k in self.space.names}
         self.key = jax.random.PRNGKey(cfg.seed)
         draw = lambda size, start: problem_scenarios(problem.scenarios(), size, cfg.seed, controller,  # noqa: E731
                                                      self.system, start=start)
@@ -192,7 +201,6 @@ class Setup:
         #: The fixed batch of the derivative-free baseline (and of the reported training loss).
         self.train_batch = self.pool.take(jnp.arange(cfg.batch))
         self.heldout_raw = heldout
-        optimizer = default_optimizer(cfg.learning_rate, cfg.max_grad_norm, cfg.steps, cfg.lr_final_fraction)
         self.tuner = Tuner(self.objective, optimizer, cfg.steps, cfg.phi0, cfg.phi1)
 
     def heldout(self):
@@ -229,26 +237,23 @@ def _value(objective, params, batch):
 
 
 @eqx.filter_jit
-def _values(objective, population, batch):
-    """J (exact law) of every member of a population of parameters (leading axis λ), one batch."""
-    return jax.vmap(lambda p: objective(p, batch, 0.0)[0])(population)
-
-
-@eqx.filter_jit
 def _metrics(objective, params, batch):
     return objective.metrics(params, batch, 0.0)
 
 
 def save_checkpoint(out_dir, cfg, params, state, history):
-    """Writes x_k, the optax state (its leaves in tree order), the history and the configuration."""
-    arrays = {f"x_{k}": np.asarray(v) for k, v in params.items()}
-    arrays.update({f"state_{i}": np.asarray(v) for i, v in enumerate(jax.tree_util.tree_leaves(state))})
-    save_arrays(os.path.join(out_dir, CHECKPOINT), arrays, dict(config=cfg.to_json(), history=history))
+    """Writes (x_k, `TunerState`) serialised by `equinox.tree_serialise_leaves` (one byte array), the
+    history and the configuration (`save_arrays`: atomic, checksummed, no pickle)."""
+    buf = io.BytesIO()
+    eqx.tree_serialise_leaves(buf, (params, state))
+    save_arrays(os.path.join(out_dir, CHECKPOINT), {"tree": np.frombuffer(buf.getvalue(), np.uint8)},
+                dict(config=cfg.to_json(), history=history))
 
 
-def read_checkpoint(path, cfg: TuneConfig) -> tuple[dict, list]:
-    """(arrays, history) of a checkpoint of the run ``cfg``; ValueError naming the file (and the
-    differing settings) if it is corrupt, of another run, or holds non-finite values."""
+def read_checkpoint(path, cfg: TuneConfig) -> tuple[dict, object, list]:
+    """(params, state, history) of a checkpoint of the run ``cfg`` (no simulation is compiled);
+    ValueError naming the file (and the differing settings) if it is corrupt, of another run, or
+    holds non-finite values."""
     arrays, meta = load_arrays(path)
     if not (isinstance(meta.get("config"), dict) and isinstance(meta.get("history"), list)):
         raise CorruptFileError(path, "not a tuning checkpoint (no config and history in its header)")
@@ -258,25 +263,29 @@ def read_checkpoint(path, cfg: TuneConfig) -> tuple[dict, list]:
         shown = "; ".join(f"{k} = {config.get(k)!r} there, {want.get(k)!r} now" for k in diff)
         raise ValueError(f"{path} was written by another tuning run ({shown}); resume with the same settings "
                          f"or use another --out")
-    for name, x in arrays.items():
-        if not np.all(np.isfinite(x)):
-            raise CorruptFileError(path, f"holds non-finite values ({name}); it cannot be resumed")
-    return arrays, meta["history"]
-
-
-def load_checkpoint(path, setup: Setup):
-    """(params, state, history) from a checkpoint of this configuration (see `read_checkpoint`)."""
-    arrays, history = read_checkpoint(path, setup.cfg)
-    treedef = jax.tree_util.tree_structure(setup.tuner.init(setup.x0))
+    if "tree" not in arrays:
+        raise CorruptFileError(path, "holds no serialised tuner state (an earlier version's checkpoint?); start over "
+                                     "with --force")
+    *_, x0, optimizer = _start(cfg)
+    like = (x0, TunerState(jnp.zeros((), jnp.int32), optimizer.init(x0)))
     try:
-        params = {k: jnp.asarray(arrays[f"x_{k}"]) for k in setup.space.names}
-        state = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(arrays[f"state_{i}"])
-                                                       for i in range(treedef.num_leaves)])
-    except KeyError as err:
-        raise CorruptFileError(path, f"not a checkpoint of this tuner (no array {err})") from None
-    if not 0 <= int(state.step) <= setup.cfg.steps or len(history) != int(state.step):
+        params, state = eqx.tree_deserialise_leaves(io.BytesIO(arrays["tree"].tobytes()), like)
+    except Exception as err:  # noqa: BLE001  (a foreign stream fails in NumPy's reader: any error)
+        raise CorruptFileError(path, f"not a checkpoint of this tuner ({type(err).__name__})") from None
+    for where, x in jax.tree_util.tree_leaves_with_path((params, state)):
+        if not np.all(np.isfinite(np.asarray(x))):
+            raise CorruptFileError(path, f"holds non-finite values ({_leaf_name(where)}); it cannot be resumed")
+    history = meta["history"]
+    if not 0 <= int(state.step) <= cfg.steps or len(history) != int(state.step):
         raise CorruptFileError(path, f"step {int(state.step)} with {len(history)} history rows")
     return params, state, history
+
+
+def _leaf_name(path) -> str:
+    """'x_theta1' for the parameters' leaf theta1, else the optimiser state's key path."""
+    if path[0].idx == 0:
+        return f"x_{path[1].key}"
+    return "state" + jax.tree_util.keystr(path[1:])
 
 
 def write_history(out_dir, history):
@@ -302,7 +311,7 @@ def flat_gains(gains: dict) -> dict:
 def _row(k, params, metrics, space, seconds):
     terms = np.asarray(metrics["terms"]).tolist()
     row = dict(step=k, loss=float(metrics["loss"]), tracking_ratio=terms[0], energy_ratio=terms[1],
-               peak_torque_ratio=terms[2], chattering_ratio=terms[3], overshoot_excess=terms[4],
+               peak_torque_ratio=terms[2], chattering_ratio=terms[3], saturated_excess=terms[4],
                fail_fraction=float(metrics["fail_fraction"]), grad_kept=float(metrics["grad_kept"]),
                skipped=int(metrics["skipped"]), grad_norm=float(metrics["grad_norm"]), phi=float(metrics["phi"]),
                seconds=seconds)
@@ -334,7 +343,7 @@ def train(setup: Setup, out_dir, *, checkpoint=None, progress=True):
     cfg = setup.cfg
     os.makedirs(out_dir, exist_ok=True)
     if checkpoint is not None:
-        params, state, history = load_checkpoint(checkpoint, setup)
+        params, state, history = read_checkpoint(checkpoint, cfg)
     else:
         params, state, history = setup.x0, setup.tuner.init(setup.x0), []
     start = int(state.step)
@@ -379,23 +388,26 @@ def _summary(objective, params, batch, evaluated=None):
 def derivative_free(setup: Setup, method: str, budget_trajectories: int, *, max_seconds=np.inf, seed=None):
     """Baseline ``method`` (`BASELINES`) on J (exact law, φ = 0) over the fixed training batch of B
     scenarios, from the tuner's start: ⌊budget / B⌋ evaluations at most (and ``max_seconds``, compilation
-    excluded). Returns (params, `BaselineResult`)."""
+    excluded). Returns (params, `BaselineResult`).
+
+    CMA-ES evaluates its population member by member: one XLA program for the whole population
+    (λ·B trajectories, vmapped) measured 4.4× slower on the UR5 problem (15.6 s against 3.5 s for
+    λ = 14, B = 16, T = 2 s: the small-reduction kernels of issue 18), so the baseline gets the
+    faster one."""
     from jax.flatten_util import ravel_pytree
 
     obj, batch = setup.objective, setup.train_batch
     x0, unravel = ravel_pytree(setup.x0)
     x0 = np.asarray(x0)
     evaluations = budget_trajectories // setup.cfg.batch
+    f = lambda v: float(_value(obj, unravel(jnp.asarray(v)), batch))  # noqa: E731
+    f(x0)  # compile
     if method == "nelder-mead":
-        f = lambda v: float(_value(obj, unravel(jnp.asarray(v)), batch))  # noqa: E731
-        f(x0)  # compile
         res = nelder_mead(f, x0, max_evaluations=evaluations, max_seconds=max_seconds)
     elif method == "cmaes":
-        f = lambda X: np.asarray(_values(obj, jax.vmap(unravel)(jnp.asarray(X)), batch))  # noqa: E731
         popsize = min(4 + int(3 * np.log(x0.size)), max(evaluations, 2))  # Hansen's λ, or what the budget allows
-        f(np.tile(x0, (popsize, 1)))  # compile
-        res = cmaes(f, x0, max_evaluations=evaluations, popsize=popsize, max_seconds=max_seconds,
-                    seed=setup.cfg.seed if seed is None else seed)
+        res = cmaes(lambda X: [f(x) for x in X], x0, max_evaluations=evaluations, popsize=popsize,
+                    max_seconds=max_seconds, seed=setup.cfg.seed if seed is None else seed)
     else:
         raise ValueError(f"unknown baseline {method!r}; choose from {', '.join(BASELINES)}")
     return unravel(jnp.asarray(res.x)), res

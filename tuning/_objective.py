@@ -4,8 +4,8 @@ For gains g(x) (`GainSpace`) and a batch of B scenarios (initial states, fault t
 sampled closed loop), with c_b a member's tracking cost and a superscript 0 its value at the
 starting gains (`calibrate` stores them in the batch as ``ref``):
 
-    J(x) = T(c) + Σ_{k ∈ E, U, C} w_k max(X_k / β_k − 1, 0)² + w_S max(S − S⁰, 0),
-    X_k  = Σ_b m_{k,b} / Σ_b m_{k,b}⁰,   S = (1/B) Σ_b Σ_i s_{i,b},
+    J(x) = T(c) + Σ_{k ∈ E, U, C} w_k max(X_k / β_k − 1, 0)² + w_S max(S − β_S S⁰, 0),
+    X_k  = Σ_b m_{k,b} / Σ_b m_{k,b}⁰,   S = (1/B) Σ_b σ_b,
 
 with failed members (status ≠ ok) replaced by their reference in every X_k and S. The tracking
 term T is chosen by ``objective``:
@@ -20,14 +20,17 @@ term T is chosen by ``objective``:
 
 The penalised metrics are m_E = E = ∫‖u‖² dt, m_U = Ū the peak |u_i| averaged over the joints,
 m_C = C̄ the chattering index (total variation of u_i per second) averaged over the joints
-(SPEC §5), and s_i the time-mean overshoot of the commanded |u_i| beyond the torque limit,
-relative to it (`Actuation.overshoot`: zero iff the actuator never saturates, and, unlike the
-time saturated, differentiable). Every X_k is a batch-mean metric over the batch-mean metric of
+(SPEC §5), and σ_b the member's time saturated (fraction of T with |u_i| at the limit, averaged
+over the joints). σ is piecewise constant in the gains, so its gradient is taken from a
+surrogate (straight-through): σ + ō − sg(ō), with ō the time-mean overshoot of the commanded
+|u_i| beyond the limit, relative to it (`Actuation.overshoot`: zero iff the actuator never
+saturates, and differentiable) and sg the stop-gradient; the value is σ, the derivative ō's.
+Every X_k is a batch-mean metric over the batch-mean metric of
 the starting gains *on the same scenarios* (low variance from one minibatch to the next), so
 J = 1 at the start and the budgets β_k (default 1) say "no more energy / peak torque /
 chattering than the starting gains"; above its budget a penalty grows quadratically, so the
-gains cannot grow without bound. The saturation penalty is exact (linear): no more overshoot
-than the starting gains.
+gains cannot grow without bound. The saturation penalty is exact (linear): no more time
+saturated than β_S × the starting gains'.
 
 A member whose rollout fails (RK4 unstable at large gains) costs the constant w_fail and
 contributes *no* gradient: `Objective.value_and_grad` forms the gradient member by member and
@@ -94,7 +97,7 @@ def minibatch(pool: Scenarios, key, size: int) -> Scenarios:
 
 class Weights(NamedTuple):
     """Penalty weights w_E, w_U, w_C, budgets β_E, β_U, β_C (ratios to the starting gains), cost w_fail,
-    and the weight w_S of the saturation penalty (per unit of mean relative overshoot)."""
+    and the weight w_S and budget β_S (a ratio to the starting gains) of the time saturated."""
 
     energy: float = 100.0
     peak_torque: float = 100.0
@@ -104,6 +107,7 @@ class Weights(NamedTuple):
     chattering_budget: float = 1.0
     failure: float = 10.0
     saturation: float = 1000.0
+    saturation_budget: float = 1.0
 
     def penalty_weights(self):
         return jnp.asarray([self.energy, self.peak_torque, self.chattering])
@@ -132,10 +136,13 @@ def member_metrics(gains, system, q0, dq0, t_f, phi, opts, grad_floor=None):
 
 
 def member_terms(metrics, objective: str = "rms"):
-    """(c, E, Ū, C̄, Σ_i s_i) of one member: the raw cost terms, in the order of `TERMS`."""
+    """(c, E, Ū, C̄, σ) of one member: the raw cost terms, in the order of `TERMS` (σ with the
+    overshoot's derivative, module docstring)."""
     tracking = jnp.mean(metrics.post_fault_peak if objective == "peak" else metrics.rms)
+    overshoot = jnp.mean(metrics.overshoot)
+    saturated = jnp.mean(metrics.saturated_fraction) + overshoot - jax.lax.stop_gradient(overshoot)
     return jnp.stack([tracking, metrics.energy, jnp.mean(metrics.max_abs_u), jnp.mean(metrics.chattering),
-                      jnp.sum(metrics.overshoot)])
+                      saturated])
 
 
 def _terms_and_status(gains, system, q0, dq0, t_f, phi, opts, grad_floor, objective):
@@ -160,10 +167,10 @@ def _aggregate(raw, status, ref, weights: Weights, objective: str = "rms", alpha
                 else jnp.sum(cost) / total_ref[0])
     X = jnp.sum(safe[:, 1:4], axis=0) / total_ref[1:4]
     excess = jnp.maximum(X / weights.budgets() - 1, 0)
-    overshoot = jnp.mean(safe[:, 4] - ref[:, 4])
-    loss = tracking + jnp.sum(weights.penalty_weights() * excess**2) + weights.saturation * jnp.maximum(overshoot, 0)
+    saturated = jnp.mean(safe[:, 4]) - weights.saturation_budget * jnp.mean(ref[:, 4])
+    loss = tracking + jnp.sum(weights.penalty_weights() * excess**2) + weights.saturation * jnp.maximum(saturated, 0)
     tracking_ok = jnp.sum(okf * safe[:, 0]) / jnp.maximum(jnp.sum(okf * ref[:, 0]), jnp.finfo(raw.dtype).tiny)
-    aux = dict(terms=jnp.concatenate([tracking_ok[None], X, overshoot[None]]), fail_fraction=1 - jnp.mean(okf))
+    aux = dict(terms=jnp.concatenate([tracking_ok[None], X, saturated[None]]), fail_fraction=1 - jnp.mean(okf))
     return loss, aux
 
 
@@ -207,7 +214,7 @@ class Objective(eqx.Module):
         return jax.vmap(lambda *m: self._member(params, *m, phi))(batch.q0, batch.dq0, batch.t_f, batch.system)
 
     def __call__(self, params, batch: Scenarios, phi=0.0):
-        """J and aux = {terms: (Σ c / Σ c⁰ over ok members, X_E, X_U, X_C, S − S⁰), fail_fraction}."""
+        """J and aux = {terms: (Σ c / Σ c⁰ over ok members, X_E, X_U, X_C, S − β_S S⁰), fail_fraction}."""
         raw, status = self.terms(params, batch, phi)
         return self.aggregate(raw, status, batch.ref)
 
@@ -281,8 +288,8 @@ def _raw_terms(objective, params, batch, phi):
 def calibrate(objective: Objective, params, batch: Scenarios, phi=0.0) -> Scenarios:
     """``batch`` with ``ref`` = every member's raw terms at ``params`` (the starting gains).
 
-    Raises ValueError if a member fails there or a reference is not positive (the saturation
-    reference may be 0: an actuator that never saturates).
+    Raises ValueError if a member fails there or a reference is not positive (the time saturated
+    may be 0: an actuator that never saturates).
     """
     raw, status = _raw_terms(objective, params, batch, phi)
     if not bool(jnp.all(status == OK)):
