@@ -150,9 +150,9 @@ def pareto(cfg, out, budgets):
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     tuned = df[df.method == "tuned"].sort_values("energy_mean")
     ax.plot(tuned.energy_mean, tuned.rms_mean, "o-", label="tuned, held-out")
-    for _, r in tuned.iterrows():
-        ax.annotate(f"β_E = {r.energy_budget:g}", (r.energy_mean, r.rms_mean), fontsize=7, xytext=(4, 4),
-                    textcoords="offset points")
+    for i, (_, r) in enumerate(tuned.iterrows()):
+        ax.annotate(f"β_E = {r.energy_budget:g}", (r.energy_mean, r.rms_mean), fontsize=7,
+                    xytext=(4, 4 if i % 2 == 0 else -11), textcoords="offset points")
     start = df[df.method == "initial"].iloc[0]
     ax.plot([start.energy_mean], [start.rms_mean], "s", color="k", label="starting gains")
     ax.set_xlabel("held-out mean control energy ∫‖u‖² dt, N²·m²·s")

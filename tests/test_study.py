@@ -59,7 +59,7 @@ def test_realistic_problem_tune_and_settling(capsys, tmp_path):
                              "--out", str(tmp_path / "tune"), "--quiet", "--json")
     assert code == 0, err
     res = json.loads(out)
-    assert set(res["heldout"]) == {"initial", "tuned", "nelder-mead"}
+    assert set(res["heldout"]) == {"initial", "tuned", "cmaes", "nelder-mead"}
     df = pd.read_parquet(tmp_path / "tune" / "heldout.parquet")
     assert len(df) == 6 and set(df["status"]) == {"ok"}
     code, out, err = run_cli(capsys, "settling", "--problem", REALISTIC, "--out", str(tmp_path / "settle"),

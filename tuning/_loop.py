@@ -198,6 +198,12 @@ class Setup:
         self.objective = make_objective(self.system, self.space, train_opts, cfg.weights, cfg.outlier_factor,
                                         grad_floor=cfg.grad_floor, objective=cfg.objective, alpha=cfg.cvar_alpha)
         self.pool = calibrate(self.objective, self.x0, pool)
+        t_f = np.asarray(self.pool.t_f)
+        late = t_f[np.isfinite(t_f) & (t_f >= cfg.train_t1)]
+        if late.size:
+            print(f"tune: warning: {late.size} training fault time(s) at or after the training horizon "
+                  f"T = {cfg.train_t1:g} s (up to {late.max():g} s): the tuner never sees their post-fault "
+                  f"response; lengthen --train-t-final", file=sys.stderr)
         #: The fixed batch of the derivative-free baseline (and of the reported training loss).
         self.train_batch = self.pool.take(jnp.arange(cfg.batch))
         self.heldout_raw = heldout
@@ -472,7 +478,7 @@ def plot_gains(history, final_gains, initial_gains, path):
 
 
 def tune(cfg: TuneConfig, out_dir, *, resume=False, progress=True, evaluate=True, force=False,
-         baselines=("nelder-mead",)) -> dict:
+         baselines=BASELINES) -> dict:
     """Trains, then (``evaluate``) runs the ``baselines`` (`BASELINES`, each given the tuner's number of
     simulated trajectories) and the held-out evaluation; writes plots, result.json and tuned.json (the
     training problem with the tuned gains: a problem file).

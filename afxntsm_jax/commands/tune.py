@@ -39,9 +39,9 @@ def add_parser(sub):
                    f"(CVaR of the per-scenario RMS at --cvar-alpha) (default {d.objective})")
     p.add_argument("--cvar-alpha", type=float, default=d.cvar_alpha, metavar="ALPHA",
                    help=f"CVaR level: the mean of the worst (1 - ALPHA) of the scenarios (default {d.cvar_alpha:g})")
-    p.add_argument("--baselines", default="nelder-mead", metavar="NAMES",
+    p.add_argument("--baselines", metavar="NAMES",
                    help=f"comma-separated derivative-free baselines from {','.join(BASELINES)}, or none "
-                   "(default nelder-mead)")
+                   f"(default {','.join(BASELINES)})")
     p.add_argument("--lr", type=positive, default=d.learning_rate,
                    help=f"adam learning rate at step 0, cosine-decayed to {d.lr_final_fraction:g} of it at the last "
                    f"step (default {d.learning_rate:g})")
@@ -79,7 +79,8 @@ def run(args):
 
     d = TuneConfig()
     names = lambda text: tuple(g.strip() for g in text.split(",") if g.strip())  # noqa: E731
-    baselines = () if args.baselines.strip() == "none" else names(args.baselines)
+    baselines = {} if args.baselines is None else dict(
+        baselines=() if args.baselines.strip() == "none" else names(args.baselines))
     problem = None
     if args.problem or args.case or args.param:  # training and held-out scenarios drawn from the problem
         problem = load_problem_args(args)
@@ -101,7 +102,7 @@ def run(args):
         weights=TuneConfig().weights._replace(energy_budget=args.energy_budget),
     )
     res = tune(cfg, args.out, resume=args.resume, progress=not args.quiet, evaluate=not args.no_eval,
-               force=args.force, baselines=baselines)
+               force=args.force, **baselines)
     out = {k: res[k] for k in ("n_parameters", "initial_gains", "tuned_gains", "train_loss", "heldout",
                                "n_simulations", "train_seconds")}
     out["baselines"] = {k: {f: v for f, v in b.items() if f not in ("history", "seconds")}
