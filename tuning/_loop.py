@@ -11,8 +11,9 @@ adam with a cosine-decayed learning rate (0.2 → 0.002 by default). The law tra
 is the exact one by default (φ0 = φ1 = 0; its fractional powers with the surrogate
 gradient δ of ``grad_floor``); φ0, φ1 > 0 train the smoothed sign s/(|s| + φ), φ
 annealed from φ0 to φ1. The energy penalty is softer than the others (w_E = 10) and
-its budget β_E = 0.97 leaves a margin for unseen scenarios, as β_S = 0.9 does for the time
-saturated (under a torque limit). Evaluation: the exact
+its budget β_E = 0.97 leaves a margin for unseen scenarios (the time saturated, under a torque
+limit, has none: β_S = 1, a margin of 0.9 made the start infeasible and measurably slowed the
+tuner on the UR5 problem). Evaluation: the exact
 law (φ = 0) on a held-out batch drawn with another key, at the paper setting
 (T = 10 s, dt = 1e-3 s), for the starting gains, the tuned gains and the
 derivative-free baseline given the same number of simulated trajectories.
@@ -84,7 +85,7 @@ class TuneConfig:
     t_f_min: float = 1.0
     t_f_max: float = 3.0
     checkpoint_every: int = 10
-    weights: Weights = Weights(energy=10.0, energy_budget=0.97, saturation_budget=0.9)
+    weights: Weights = Weights(energy=10.0, energy_budget=0.97)
     outlier_factor: float = 10.0
     grad_floor: float = 1e-3
     divergence_bound: float = 1e3
