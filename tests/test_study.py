@@ -61,7 +61,7 @@ def test_realistic_problem_tune_and_settling(capsys, tmp_path):
     res = json.loads(out)
     assert set(res["heldout"]) == {"initial", "tuned", "cmaes", "nelder-mead"}
     df = pd.read_parquet(tmp_path / "tune" / "heldout.parquet")
-    assert len(df) == 6 and set(df["status"]) == {"ok"}
+    assert len(df) == 8 and set(df["status"]) == {"ok"}  # 4 gain sets × 2 scenarios
     code, out, err = run_cli(capsys, "settling", "--problem", REALISTIC, "--out", str(tmp_path / "settle"),
                              "--e0-min", "1e-2", "--e0-max", "1e-1", "--per-decade", "1", "--fault-times", "none",
                              "--t-final", "1", "--dt-bands", "1:1e-3", "--json")
