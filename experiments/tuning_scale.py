@@ -41,14 +41,9 @@ def reach(history, target, batch):
     return None, None
 
 
-def tuning_summary(objective, params, batch):
-    from tuning._loop import _summary
-
-    return _summary(objective, params, batch)
-
-
 def run_seed(cfg, out, seed, baselines):
     import tuning
+    from tuning._loop import _summary
 
     cfg = dataclasses.replace(cfg, seed=seed)
     folder = os.path.join(out, f"seed{seed}")
@@ -59,7 +54,7 @@ def run_seed(cfg, out, seed, baselines):
     ho, ho_batch = setup.heldout()
     equal_time = dict(train_loss=eq.value, n_simulations=eq.n_evaluations * cfg.batch,
                       train_seconds=eq.seconds[-1] if eq.seconds else 0.0, history=eq.history, seconds=eq.seconds,
-                      gains=setup.all_gains(x), heldout=tuning_summary(ho, x, ho_batch))
+                      gains=setup.all_gains(x), heldout=_summary(ho, x, ho_batch))
     with open(os.path.join(out, f"cmaes_equal_time_seed{seed}.json"), "w") as f:
         json.dump(equal_time, f)
     return res, history, equal_time

@@ -190,7 +190,6 @@ class Setup:
         self.problem, self.controller, self.space, self.x0, optimizer = _start(cfg)
         problem, controller = self.problem, self.controller
         self.system = eqx.tree_at(lambda s: s.controller, problem.system(), controller)
-        self.initial_gains = {k: v for k, v in afx.gains(controller).items() if k in self.space.names}
         self.key = jax.random.PRNGKey(cfg.seed)
         draw = lambda size, start: problem_scenarios(problem.scenarios(), size, cfg.seed, controller,  # noqa: E731
                                                      self.system, start=start)
@@ -499,7 +498,7 @@ def tune(cfg: TuneConfig, out_dir, *, resume=False, progress=True, evaluate=True
     n_sim = cfg.steps * cfg.batch
     result = dict(
         controller=cfg.controller, n_parameters=setup.space.size,
-        initial_gains=setup.all_gains(setup.x0), tuned_gains=setup.all_gains(x),
+        initial_gains=afx.gains(setup.controller), tuned_gains=setup.all_gains(x),
         train_loss=[float(_value(setup.objective, setup.x0, setup.train_batch)),
                     float(_value(setup.objective, x, setup.train_batch))],
         n_simulations=n_sim, train_seconds=history[-1]["seconds"] if history else 0.0, heldout=None, baselines={},
