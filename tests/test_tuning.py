@@ -154,6 +154,45 @@ def test_failed_member_is_masked_and_penalised(short_setup):
     assert all(np.isfinite(float(v)) and float(v) == 0.0 for v in g.values())
 
 
+def test_step_rejection_backtracks_to_the_anchor_and_off_is_plain_optax(short_setup):
+    """A step of sgd far too long (every gain × e^±~10: the rollout fails, J = w_fail) is rejected:
+    the next iterate is the anchor's update at half the length, and so on until J ≤ (1 + ρ) J⁰;
+    then the step regrows ×1.25. With ρ = ∞ the same steps are plain sgd."""
+    import optax
+
+    obj, x0, batch, vg, val = short_setup
+    lr = 20.0
+    (J0, _), g0 = vg(obj, x0, batch, jnp.asarray(0.0))
+    full = {k: x0[k] - lr * g0[k] for k in x0}  # the first step
+    tuner = tuning.Tuner(obj, optax.sgd(lr), 20, rejection=0.02)
+    x, state, m = tuner.step(x0, tuner.init(x0), batch)
+    assert not bool(m["rejected"]) and float(m["step_scale"]) == 1.0
+    assert_allclose(float(state.anchor.loss), float(J0), rtol=1e-14, atol=0)
+    for k in x0:
+        assert_allclose(x[k], full[k], rtol=1e-14, atol=0)
+    scale, rejections = 1.0, 0
+    while True:
+        x, state, m = tuner.step(x, state, batch)
+        if not bool(m["rejected"]):
+            break
+        rejections += 1
+        scale /= 2
+        assert float(m["loss"]) > 1.02 * float(J0) and float(m["step_scale"]) == scale
+        for k in x0:  # from the anchor x⁰ with its gradient, at the halved length
+            assert_allclose(x[k], x0[k] - scale * lr * g0[k], rtol=1e-13, atol=1e-15)
+        assert rejections < 15
+    assert rejections >= 1 and float(m["loss"]) <= 1.02 * float(J0)
+    assert float(m["step_scale"]) == min(1.0, 1.25 * scale)
+    # off: the plain sgd iterates, J ignored
+    plain = tuning.Tuner(obj, optax.sgd(lr), 20)
+    x1, st, m1 = plain.step(x0, plain.init(x0), batch)
+    x2, st, m2 = plain.step(x1, st, batch)
+    (_, _), g1 = vg(obj, x1, batch, jnp.asarray(0.0))
+    assert float(m2["loss"]) > 1.02 * float(J0) and not bool(m2["rejected"])
+    for k in x0:
+        assert_allclose(x2[k], x1[k] - lr * g1[k], rtol=1e-13, atol=1e-15)
+
+
 @pytest.fixture(scope="module")
 def limited_setup():
     """Case-2 AFxNTSM with a 150 N·m limit on joint 1 (the paper gains command 1400–2200 N·m there),

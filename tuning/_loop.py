@@ -46,7 +46,7 @@ from afxntsm_jax.plotting import pyplot, save_figure
 from ._baseline import BASELINES, cmaes, nelder_mead
 from ._bijections import DEFAULT_TUNED, PER_JOINT, TUNED, GainSpace
 from ._objective import OBJECTIVES, Scenarios, Weights, calibrate, make_objective, minibatch, problem_scenarios
-from ._tuner import Tuner, TunerState, default_optimizer
+from ._tuner import Tuner, default_optimizer, init_state
 
 CHECKPOINT = "checkpoint.npz"
 #: Index of the first held-out scenario of a problem's draws (training uses 0 … pool − 1).
@@ -73,6 +73,9 @@ class TuneConfig:
     learning_rate: float = 0.2
     lr_final_fraction: float = 0.01
     max_grad_norm: float = 1.0
+    #: ρ of the step rejection (`tuning._tuner`): x_k with J > (1 + ρ) J(anchor) is undone and the step
+    #: halved; inf: off. Only where J is comparable between steps (no pool, no φ annealing).
+    step_rejection: float = 0.02
     phi0: float = 0.0
     phi1: float = 0.0
     train_t1: float = 4.0
@@ -136,6 +139,8 @@ class TuneConfig:
             if not is_finite_number(v) or (v <= 0 if name.endswith("budget") else v < 0):
                 raise ValueError(f"weights.{name} must be a finite number {'> 0' if name.endswith('budget') else '>= 0'}, "
                                  f"got {v!r}")
+        if not (isinstance(self.step_rejection, (int, float)) and self.step_rejection >= 0):
+            raise ValueError(f"step_rejection must be a number >= 0 (inf: off), got {self.step_rejection!r}")
         if not 0 <= self.lr_final_fraction <= 1:
             raise ValueError(f"lr_final_fraction must be in [0, 1], got {self.lr_final_fraction}")
         if not self.t_f_min <= self.t_f_max:
@@ -207,7 +212,11 @@ class Setup:
         #: The fixed batch of the derivative-free baseline (and of the reported training loss).
         self.train_batch = self.pool.take(jnp.arange(cfg.batch))
         self.heldout_raw = heldout
-        self.tuner = Tuner(self.objective, optimizer, cfg.steps, cfg.phi0, cfg.phi1)
+        #: Whether J is comparable between steps (the same batch, the exact law): then steps are
+        #: rejected (`TuneConfig.step_rejection`) and the result is the last accepted iterate.
+        self.rejects = cfg.pool in (None, cfg.batch) and cfg.phi0 == 0 and cfg.step_rejection < float("inf")
+        self.tuner = Tuner(self.objective, optimizer, cfg.steps, cfg.phi0, cfg.phi1,
+                           cfg.step_rejection if self.rejects else float("inf"))
 
     def heldout(self):
         """(objective, calibrated batch) of the held-out evaluation."""
@@ -273,7 +282,7 @@ def read_checkpoint(path, cfg: TuneConfig) -> tuple[dict, object, list]:
         raise CorruptFileError(path, "holds no serialised tuner state (an earlier version's checkpoint?); start over "
                                      "with --force")
     *_, x0, optimizer = _start(cfg)
-    like = (x0, TunerState(jnp.zeros((), jnp.int32), optimizer.init(x0)))
+    like = (x0, init_state(optimizer, x0))
     try:
         params, state = eqx.tree_deserialise_leaves(io.BytesIO(arrays["tree"].tobytes()), like)
     except Exception as err:  # noqa: BLE001  (a foreign stream fails in NumPy's reader: any error)
@@ -319,7 +328,8 @@ def _row(k, params, metrics, space, seconds):
     row = dict(step=k, loss=float(metrics["loss"]), tracking_ratio=terms[0], energy_ratio=terms[1],
                peak_torque_ratio=terms[2], chattering_ratio=terms[3], saturated_excess=terms[4],
                fail_fraction=float(metrics["fail_fraction"]), grad_kept=float(metrics["grad_kept"]),
-               skipped=int(metrics["skipped"]), grad_norm=float(metrics["grad_norm"]), phi=float(metrics["phi"]),
+               skipped=int(metrics["skipped"]), rejected=int(metrics["rejected"]),
+               step_scale=float(metrics["step_scale"]), grad_norm=float(metrics["grad_norm"]), phi=float(metrics["phi"]),
                seconds=seconds)
     row.update(flat_gains(space.to_gains(params)))
     return row
@@ -342,7 +352,8 @@ def checkpoint_to_resume(out_dir, *, resume=False, force=False):
 
 def train(setup: Setup, out_dir, *, checkpoint=None, progress=True):
     """Runs the gradient tuner from step 0 or from ``checkpoint`` (see `checkpoint_to_resume`),
-    checkpointing into ``out_dir``; returns (x_K, history).
+    checkpointing into ``out_dir``; returns (x, history): x the last accepted iterate where steps are
+    rejected (`Setup.rejects`; its J is known), else x_K.
 
     History rows carry ``seconds``, the training wall time after the step, compilation excluded
     (the step is compiled by one discarded call first: it is pure, so the run is unchanged)."""
@@ -367,14 +378,14 @@ def train(setup: Setup, out_dir, *, checkpoint=None, progress=True):
         params = new_params
         bar.update(1)
         bar.set_postfix(loss=f"{history[-1]['loss']:.4f}", kept=f"{history[-1]['grad_kept']:.2f}",
-                        skipped=sum(r["skipped"] for r in history))
+                        skipped=sum(r["skipped"] for r in history), rejected=sum(r["rejected"] for r in history))
         if (k + 1) % cfg.checkpoint_every == 0 or k + 1 == cfg.steps:
             save_checkpoint(out_dir, cfg, params, state, history)
             write_history(out_dir, history)
     bar.close()
     if start == cfg.steps:
         write_history(out_dir, history)
-    return params, history
+    return (state.anchor.params if setup.rejects else params), history
 
 
 def _summary(objective, params, batch, evaluated=None):

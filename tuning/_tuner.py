@@ -19,10 +19,26 @@ from ._objective import Objective, Scenarios
 
 
 class TunerState(NamedTuple):
-    """Everything that changes between steps: the step count k and the optax state."""
+    """Everything that changes between steps: the step count k, the optax state, the anchor
+    (the last accepted iterate) and the step-size factor of the next update."""
 
     step: jnp.ndarray  # () int
     opt_state: optax.OptState
+    anchor: "Anchor"
+    scale: jnp.ndarray  # () float, in (0, 1]
+
+
+class Anchor(NamedTuple):
+    """The last accepted iterate: x, J(x), ∇J(x) and the optax state its update started from."""
+
+    params: dict
+    loss: jnp.ndarray
+    grads: dict
+    opt_state: optax.OptState
+
+
+#: Step-size factors after a rejected step (×) and after an accepted one (×, up to 1).
+SHRINK, GROW = 0.5, 1.25
 
 
 def default_optimizer(learning_rate: float = 0.2, max_norm: float = 1.0, decay_steps: int | None = None,
@@ -34,6 +50,14 @@ def default_optimizer(learning_rate: float = 0.2, max_norm: float = 1.0, decay_s
     return optax.chain(optax.clip_by_global_norm(max_norm), optax.adam(learning_rate))
 
 
+def init_state(optimizer: optax.GradientTransformation, params) -> TunerState:
+    """The state at step 0 (no anchor yet: J = ∞)."""
+    opt_state = optimizer.init(params)
+    zeros = jax.tree_util.tree_map(jnp.zeros_like, params)
+    return TunerState(jnp.zeros((), jnp.int32), opt_state, Anchor(params, jnp.asarray(jnp.inf), zeros, opt_state),
+                      jnp.ones(()))
+
+
 class Tuner(eqx.Module):
     """Objective + optimiser + φ schedule over ``n_steps`` steps."""
 
@@ -42,6 +66,7 @@ class Tuner(eqx.Module):
     n_steps: int = eqx.field(static=True)
     phi0: float = eqx.field(static=True, default=0.0)
     phi1: float = eqx.field(static=True, default=0.0)
+    rejection: float = eqx.field(static=True, default=float("inf"))
 
     def __check_init__(self):
         if self.n_steps < 1:
@@ -50,6 +75,8 @@ class Tuner(eqx.Module):
             raise ValueError(f"phi0 and phi1 must be >= 0, got {self.phi0} and {self.phi1}")
         if (self.phi0 == 0) != (self.phi1 == 0):
             raise ValueError(f"phi0 and phi1 must both be 0 or both > 0, got {self.phi0} and {self.phi1}")
+        if not self.rejection >= 0:
+            raise ValueError(f"step rejection must be >= 0 (inf: off), got {self.rejection}")
 
     def phi(self, k):
         """φ_k, the boundary-layer width at step k (geometric from φ0 to φ1)."""
@@ -59,7 +86,7 @@ class Tuner(eqx.Module):
         return self.phi0 * (self.phi1 / self.phi0) ** jnp.clip(frac, 0, 1)
 
     def init(self, params) -> TunerState:
-        return TunerState(jnp.zeros((), jnp.int32), self.optimizer.init(params))
+        return init_state(self.optimizer, params)
 
     @eqx.filter_jit
     def step(self, params, state: TunerState, batch: Scenarios):
@@ -67,23 +94,29 @@ class Tuner(eqx.Module):
 
         ``metrics``: loss J(x_k) before the step, the normalised terms, the fractions
         of failed members and of kept member gradients, whether the step was
-        skipped, φ_k and the global gradient norm (before clipping).
+        skipped or x_k rejected, φ_k, the global gradient norm (before clipping)
+        and the step-size factor of the update made.
 
         A step is skipped (x and the optimiser state kept) only when it carries no
         information: no member gradient kept, or a non-finite norm. A large gradient
         is clipped, never skipped: where a penalty is steep its gradient is what
         leads the iterate back (skipping every step with ‖∇J‖ > 10³ once left the
-        tuner stuck where the chattering penalty had risen 2000-fold).
+        tuner stuck where the chattering penalty had risen 2000-fold). An x_k rejected
+        (module docstring; also when J is not finite) is replaced by the anchor.
         """
         phi = self.phi(state.step)
         (loss, aux), grads = self.objective.value_and_grad(params, batch, phi)
-        grad_norm = optax.global_norm(grads)
-        skip = (aux["grad_kept"] == 0) | ~jnp.isfinite(grad_norm)
-        safe_grads = jax.tree_util.tree_map(lambda g: jnp.where(skip, jnp.zeros_like(g), g), grads)
-        updates, opt_state = self.optimizer.update(safe_grads, state.opt_state, params)
-        new_params = optax.apply_updates(params, updates)
-        keep_old = lambda new, old: jnp.where(skip, old, new)  # noqa: E731
-        params = jax.tree_util.tree_map(keep_old, new_params, params)
-        opt_state = jax.tree_util.tree_map(keep_old, opt_state, state.opt_state)
-        metrics = dict(loss=loss, phi=phi, grad_norm=grad_norm, skipped=skip, **aux)
-        return params, TunerState(state.step + 1, opt_state), metrics
+        grad_norm = optax.tree.norm(grads)
+        reject = (~(loss <= (1 + self.rejection) * state.anchor.loss) if self.rejection < float("inf")
+                  else jnp.zeros((), bool))
+        skip = ~reject & ((aux["grad_kept"] == 0) | ~jnp.isfinite(grad_norm))
+        where = lambda c, a, b: jax.tree_util.tree_map(lambda u, v: jnp.where(c, u, v), a, b)  # noqa: E731
+        anchor = where(reject | skip, state.anchor, Anchor(params, loss, grads, state.opt_state))
+        scale = jnp.where(reject, SHRINK * state.scale, jnp.where(skip, state.scale, jnp.minimum(1.0, GROW * state.scale)))
+        safe_grads = where(skip, jax.tree_util.tree_map(jnp.zeros_like, grads), anchor.grads)
+        updates, opt_state = self.optimizer.update(safe_grads, anchor.opt_state, anchor.params)
+        new_params = optax.apply_updates(anchor.params, jax.tree_util.tree_map(lambda u: scale * u, updates))
+        params = where(skip, params, new_params)
+        opt_state = where(skip, state.opt_state, opt_state)
+        metrics = dict(loss=loss, phi=phi, grad_norm=grad_norm, skipped=skip, rejected=reject, step_scale=scale, **aux)
+        return params, TunerState(state.step + 1, opt_state, anchor, scale), metrics

@@ -46,6 +46,11 @@ def nonnegative(text):
     return _number(text, "nonnegative")
 
 
+def nonnegative_or_inf(text):
+    """A number >= 0, or inf (off)."""
+    return math.inf if text.strip().lower() in ("inf", "infinity") else nonnegative(text)
+
+
 def count(text):
     """An integer >= 1."""
     return _integer(text, 1)

@@ -2,7 +2,8 @@
 
 import sys
 
-from ._common import add_out_option, add_problem_options, count, load_problem_args, natural, nonnegative, positive, print_json
+from ._common import (add_out_option, add_problem_options, count, load_problem_args, natural, nonnegative,
+                      nonnegative_or_inf, positive, print_json)
 
 
 def add_parser(sub):
@@ -45,6 +46,9 @@ def add_parser(sub):
     p.add_argument("--lr", type=positive, default=d.learning_rate,
                    help=f"adam learning rate at step 0, cosine-decayed to {d.lr_final_fraction:g} of it at the last "
                    f"step (default {d.learning_rate:g})")
+    p.add_argument("--step-rejection", type=nonnegative_or_inf, default=d.step_rejection, metavar="RHO",
+                   help="undo a step whose J exceeds (1 + RHO) times the last accepted one's, and halve the step "
+                   f"size; inf: off; only with the same batch every step and the exact law (default {d.step_rejection:g})")
     p.add_argument("--checkpoint-every", type=count, default=d.checkpoint_every, metavar="K",
                    help=f"checkpoint every K steps (default {d.checkpoint_every})")
     p.add_argument("--train-t-final", type=positive, default=d.train_t1,
@@ -94,7 +98,7 @@ def run(args):
         gains=names(args.gains), per_joint=names(args.per_joint), objective=args.objective,
         cvar_alpha=args.cvar_alpha,
         links=problem.n if problem else args.links, steps=args.steps, batch=args.batch, pool=args.pool,
-        seed=args.seed, learning_rate=args.lr,
+        seed=args.seed, learning_rate=args.lr, step_rejection=args.step_rejection,
         phi0=args.phi0, phi1=args.phi1, train_t1=args.train_t_final, train_dt=args.train_dt,
         heldout_batch=args.heldout_batch, heldout_t1=pick(args.heldout_t_final, "t_final", d.heldout_t1),
         heldout_dt=pick(args.heldout_dt, "dt", d.heldout_dt), problem=problem.to_dict() if problem else None,
