@@ -13,7 +13,7 @@ from ._afontsm import AFONTSM, AFONTSMState
 from ._batch import BatchResult, broadcast_system, simulate_batch
 from ._bounds import (
     T1, T2, T10, T20, T1_tight, T2_tight, T10_tight, finite_time_settling, fixed_time_bounds,
-    lemma1_bound, scalar_settling_time, tight_bound,
+    lemma1_bound, per_joint_bounds, scalar_settling_time, tight_bound,
 )
 from ._closed_loop import ClosedLoop, Outputs
 from ._controllers import (

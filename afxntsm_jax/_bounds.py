@@ -16,6 +16,14 @@ a, b > 0, 0 < p < 1 < q:
   Assumption 1 the reaching phase is dominated by it joint by joint (a = γ1, p = γ10,
   b = γ2, q = γ20; the K sign(s) term only helps), so T10_tight = T1_tight + T2_tight
   bounds the settling time too.
+
+Per-joint gains (arrays of n, SPEC §13): both laws act joint by joint (eq. 12, and the reaching
+law under Assumption 1), so the scalar argument holds for each joint with its own gains
+(Lemma 1 on V_i = ½ x_i² gives the same formulas). `per_joint_bounds` gives each joint's bounds,
+the others the arm's: the largest over the joints (T10 = max_i (T1_i + T2_i) ≤ T1 + T2). With
+shared gains every joint has the same bound, the paper's. T20 (eq. 43) rests on one Lyapunov
+function of the whole arm (the adaptation couples the joints): with per-joint γ1, γ2 it holds
+with their smallest values; per-joint γ10, γ20 are refused there.
 """
 
 import jax.numpy as jnp
@@ -105,29 +113,47 @@ def _lemma1_on_half_square(a, p, b, q, scale=1.0):
     return (2.0**-pv * scale**-pv) / (a * (1 - pv)) + (2.0**-qv * scale**-qv) / (b * (qv - 1))
 
 
-def T1(ctrl):
-    """Sliding-phase bound (eq. 16), s:
-    T1 = √2 / (2^{η1/2} θ1 (1 − η1)) + √2 / (2^{η2/2} θ2 (η2 − 1))."""
+def _T1(ctrl):
     s = _surface(ctrl)
     return _lemma1_on_half_square(s.theta1, s.eta1, s.theta2, s.eta2)
 
 
+def _T1_tight(ctrl):
+    s = _surface(ctrl)
+    return tight_bound(s.theta1, s.eta1, s.theta2, s.eta2)
+
+
+def per_joint_bounds(ctrl) -> dict:
+    """{"T1", "T2", "T10", "T1_tight", "T2_tight", "T10_tight"}, each joint's (shape of the gains:
+    () for shared gains, (n,) for per-joint ones), s."""
+    t1, t2 = _T1(ctrl), _lemma1_on_half_square(*_reaching(ctrl))
+    t1_tight, t2_tight = _T1_tight(ctrl), tight_bound(*_reaching(ctrl))
+    return dict(T1=t1, T2=t2, T10=t1 + t2, T1_tight=t1_tight, T2_tight=t2_tight, T10_tight=t1_tight + t2_tight)
+
+
+def T1(ctrl):
+    """Sliding-phase bound (eq. 16), s:
+    T1 = √2 / (2^{η1/2} θ1 (1 − η1)) + √2 / (2^{η2/2} θ2 (η2 − 1)) (the largest over the joints)."""
+    return jnp.max(_T1(ctrl))
+
+
 def T2(ctrl):
-    """Reaching-phase bound (eq. 28), s:
-    T2 = 1/(2^{(γ10+1)/2} γ1 (1 − (γ10+1)/2)) + 1/(2^{(γ20+1)/2} γ2 ((γ20+1)/2 − 1))."""
-    return _lemma1_on_half_square(*_reaching(ctrl))
+    """Reaching-phase bound (eq. 28), s: T2 = 1/(2^{(γ10+1)/2} γ1 (1 − (γ10+1)/2))
+    + 1/(2^{(γ20+1)/2} γ2 ((γ20+1)/2 − 1)) (the largest over the joints)."""
+    return jnp.max(_lemma1_on_half_square(*_reaching(ctrl)))
 
 
 def T10(ctrl):
-    """Fixed settling-time bound of FxNTSM, T10 = T1 + T2 (eq. 29), s."""
-    return T1(ctrl) + T2(ctrl)
+    """Fixed settling-time bound of FxNTSM, T10 = T1 + T2 (eq. 29; max_i (T1_i + T2_i) per joint), s."""
+    return jnp.max(per_joint_bounds(ctrl)["T10"])
 
 
 def T20(ctrl, ratio):
     """AFxNTSM bound (eq. 43) as a function of the ratio Φ/V_a (eqs. 33, 40), s:
 
     T20 = 2/(σ1(1 − γ10)) + 2/(σ2(γ20 − 1)) + T1, σ1 = 2^{(γ10+1)/2} γ1 (1 − Φ/V_a)^{(γ10+1)/2},
-    σ2 = 2^{(γ20+1)/2} γ2 (1 − Φ/V_a)^{(γ20+1)/2} (eqs. 42–43).
+    σ2 = 2^{(γ20+1)/2} γ2 (1 − Φ/V_a)^{(γ20+1)/2} (eqs. 42–43); per-joint γ1, γ2 enter by their
+    smallest values, γ10 and γ20 must be shared (module docstring).
 
     Φ/V_a ∈ [0, 1) is a property of the state, not of the gains: T20 equals T10 at 0 and
     diverges as Φ/V_a → 1 (i.e. as s → 0 with an adaptation error left), so eq. 43 is
@@ -135,27 +161,32 @@ def T20(ctrl, ratio):
     """
     check("ratio", ratio, lambda v: (v >= 0) & (v < 1), "0 <= ratio = Phi/V_a < 1")
     a, p, b, q = _reaching(ctrl)
-    return _lemma1_on_half_square(a, p, b, q, scale=1 - jnp.asarray(ratio)) + T1(ctrl)
+    for name, v in (("gamma10", p), ("gamma20", q)):
+        if jnp.ndim(v) > 0:
+            raise ValueError(f"T20 (eq. 43) needs one {name} for the whole arm, got one per joint")
+    return _lemma1_on_half_square(jnp.min(a), p, jnp.min(b), q, scale=1 - jnp.asarray(ratio)) + T1(ctrl)
 
 
 def T1_tight(ctrl):
-    """Least upper bound of the sliding-phase settling time per joint, T*(θ1, η1, θ2, η2), s."""
-    s = _surface(ctrl)
-    return tight_bound(s.theta1, s.eta1, s.theta2, s.eta2)
+    """Least upper bound of the sliding-phase settling time, T*(θ1, η1, θ2, η2) (the largest over
+    the joints), s."""
+    return jnp.max(_T1_tight(ctrl))
 
 
 def T2_tight(ctrl):
     """Least upper bound of the reaching time of ṡ = −γ1 sig^{γ10}(s) − γ2 sig^{γ20}(s) per
-    joint, T*(γ1, γ10, γ2, γ20), s: a bound on the reaching time under Assumption 1."""
-    return tight_bound(*_reaching(ctrl))
+    joint, T*(γ1, γ10, γ2, γ20) (the largest over the joints), s: a bound on the reaching time
+    under Assumption 1."""
+    return jnp.max(tight_bound(*_reaching(ctrl)))
 
 
 def T10_tight(ctrl):
-    """T10_tight = T1_tight + T2_tight, s: a settling-time bound tighter than T10 (eq. 29)."""
-    return T1_tight(ctrl) + T2_tight(ctrl)
+    """T10_tight = T1_tight + T2_tight (max_i over the joints' sums), s: a settling-time bound
+    tighter than T10 (eq. 29)."""
+    return jnp.max(per_joint_bounds(ctrl)["T10_tight"])
 
 
 def fixed_time_bounds(ctrl) -> dict:
-    """{"T1", "T2", "T10", "T1_tight", "T2_tight", "T10_tight"} of ``ctrl``, as JAX scalars."""
-    return dict(T1=T1(ctrl), T2=T2(ctrl), T10=T10(ctrl),
-                T1_tight=T1_tight(ctrl), T2_tight=T2_tight(ctrl), T10_tight=T10_tight(ctrl))
+    """{"T1", "T2", "T10", "T1_tight", "T2_tight", "T10_tight"} of the arm (the largest over the
+    joints of `per_joint_bounds`), as JAX scalars."""
+    return {k: jnp.max(v) for k, v in per_joint_bounds(ctrl).items()}

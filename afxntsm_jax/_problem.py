@@ -470,16 +470,11 @@ class Problem:
         return nlink_plant(self.n, nominal=False, g=rb["g"], m=tuple(m.tolist()), l=tuple(l.tolist()),
                            r=tuple(r.tolist()), J=tuple(J.tolist()))
 
-    def gains_for(self, name: str, *, shared: str | None = None) -> dict:
+    def gains_for(self, name: str) -> dict:
         """The problem's gain overrides that controller ``name`` has (a command comparing controllers
-        applies each where it fits). ``shared``: why the command needs one value per gain; a per-joint
-        gain then raises ValueError naming it."""
+        applies each where it fits)."""
         known = gain_names(make_controller(name))
-        gains = {k: v for k, v in self.controller["gains"].items() if k in known}
-        per_joint = [k for k, v in gains.items() if isinstance(v, list)]
-        if shared is not None and per_joint:
-            raise ValueError(f"controller.gains.{per_joint[0]}: {shared}; give a number")
-        return gains
+        return {k: v for k, v in self.controller["gains"].items() if k in known}
 
     def controller_object(self):
         c = self.controller

@@ -217,3 +217,33 @@ def test_bounds_cli(fx):
     assert rc == 2 and out == "" and "eta2" in err and len(err.strip().splitlines()) == 1
     rc, out, err = _cli(["bounds", "--ratio", "1.5"])
     assert rc == 2 and "ratio" in err
+
+
+def test_per_joint_bounds_are_each_joints_own_and_the_arm_takes_the_largest(tmp_path):
+    """Per-joint gains: joint i's bounds are those of the shared gains of joint i (the laws act joint
+    by joint); the arm's are the largest, T10 = max_i (T1_i + T2_i); T20 takes the smallest γ1, γ2."""
+    per = dict(theta1=[4.0, 9.0], theta2=[3.0, 0.5], gamma1=[2.0, 6.0], gamma2=[5.0, 1.5])
+    ctrl = afx.make_controller("afxntsm", **per)
+    joints = afx.per_joint_bounds(ctrl)
+    for i in range(2):
+        own = afx.fixed_time_bounds(afx.make_controller("afxntsm", **{k: v[i] for k, v in per.items()}))
+        for k, v in own.items():
+            assert_allclose(joints[k][i], v, rtol=1e-14, atol=0, err_msg=f"{k}, joint {i + 1}")
+    arm = afx.fixed_time_bounds(ctrl)
+    for k, v in joints.items():
+        assert v.shape == (2,) and float(arm[k]) == float(np.max(v)), k
+    assert float(arm["T10"]) < float(arm["T1"] + arm["T2"])  # the maxima lie on different joints here
+    smallest = afx.make_controller("afxntsm", **{k: min(v) for k, v in per.items() if k.startswith("gamma")},
+                                   theta1=per["theta1"], theta2=per["theta2"])
+    assert_allclose(afx.T20(ctrl, 0.5), afx.T20(smallest, 0.5), rtol=1e-14, atol=0)
+    with pytest.raises(ValueError, match="gamma10"):
+        afx.T20(afx.make_controller("afxntsm", gamma10=[0.5, 0.6]), 0.5)
+    # the CLI on a problem with per-joint gains (as `afxntsm tune --per-joint` writes them)
+    path = tmp_path / "per_joint.toml"
+    path.write_text("[controller]\nname = \"afxntsm\"\n[controller.gains]\n"
+                    + "".join(f"{k} = {v}\n" for k, v in per.items()))
+    rc, out, err = _cli(["bounds", "--problem", str(path), "--json"])
+    assert rc == 0, err
+    d = json.loads(out)
+    assert_allclose(d["per_joint"]["T10"], joints["T10"], rtol=1e-14, atol=0)
+    assert d["T10"] == max(d["per_joint"]["T10"]) and d["gains"]["theta1"] == per["theta1"]

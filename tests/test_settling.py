@@ -152,3 +152,21 @@ def test_large_errors_settle_the_same_at_half_the_step():
     assert np.all(a["status"] == 0) and np.all(b["status"] == 0)
     assert_allclose(a["settling"], b["settling"], rtol=0, atol=1e-3)
     assert np.all(a["settling"] < float(afx.T1_tight(fx)))
+
+
+def test_settling_study_of_per_joint_gains_against_the_arms_bound(tmp_path):
+    """Per-joint gains (a problem file, as `afxntsm tune --per-joint` writes one): the study compares
+    with the arm's bound, the largest of the joints' (`afx.per_joint_bounds`), and it holds."""
+    path = tmp_path / "per_joint.toml"
+    path.write_text('[controller]\nname = "fxntsm"\n[controller.gains]\ntheta1 = [6.0, 3.0]\ngamma1 = [2.0, 8.0]\n')
+    rc, stdout, err = _cli(["settling", "--out", str(tmp_path / "out"), "--json", "--problem", str(path), *TINY])
+    assert rc == 0, err
+    summary = json.loads(stdout)
+    joints = afx.per_joint_bounds(afx.make_controller("fxntsm", theta1=[6.0, 3.0], gamma1=[2.0, 8.0]))
+    for k in ("T1", "T10", "T1_tight", "T10_tight"):
+        assert_allclose(summary[k], np.max(joints[k]), rtol=1e-14, atol=0, err_msg=k)
+    assert summary["gains"]["theta1"] == [6.0, 3.0]
+    arrays = dict(np.load(tmp_path / "out" / "settling.npz"))
+    held = arrays["fxntsm_margin"] >= 0
+    assert held.any() and summary["violations"] == 0 and summary["violations_tight"] == 0
+    assert np.all(arrays["fxntsm_settling"][held] <= summary["T10_tight"])

@@ -166,6 +166,8 @@ def test_step_rejection_backtracks_to_the_anchor_and_off_is_plain_optax(short_se
     full = {k: x0[k] - lr * g0[k] for k in x0}  # the first step
     tuner = tuning.Tuner(obj, optax.sgd(lr), 20, rejection=0.02)
     x, state, m = tuner.step(x0, tuner.init(x0), batch)
+    aval = lambda tree: jax.tree_util.tree_map(lambda a: (a.shape, a.dtype, a.weak_type), tree)  # noqa: E731
+    assert aval((x, state)) == aval((x0, tuner.init(x0)))  # the step's own types: no recompilation at step 1
     assert not bool(m["rejected"]) and float(m["step_scale"]) == 1.0
     assert_allclose(float(state.anchor.loss), float(J0), rtol=1e-14, atol=0)
     for k in x0:

@@ -54,8 +54,9 @@ def init_state(optimizer: optax.GradientTransformation, params) -> TunerState:
     """The state at step 0 (no anchor yet: J = ∞)."""
     opt_state = optimizer.init(params)
     zeros = jax.tree_util.tree_map(jnp.zeros_like, params)
-    return TunerState(jnp.zeros((), jnp.int32), opt_state, Anchor(params, jnp.asarray(jnp.inf), zeros, opt_state),
-                      jnp.ones(()))
+    dtype = jnp.result_type(*jax.tree_util.tree_leaves(params))  # strong types, as the step returns them
+    return TunerState(jnp.zeros((), jnp.int32), opt_state, Anchor(params, jnp.full((), jnp.inf, dtype), zeros, opt_state),
+                      jnp.ones((), dtype))
 
 
 class Tuner(eqx.Module):

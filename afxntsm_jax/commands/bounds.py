@@ -33,20 +33,25 @@ def run(args):
         if name not in _CONTROLLERS:
             raise ValueError(f"controller.name = {name!r} has no fixed-time bounds: give --controller "
                              f"{' or '.join(_CONTROLLERS)}")
-        gains = problem.gains_for(name, shared="the bounds are stated for one gain per term")
+        gains = problem.gains_for(name)
     args.controller = name
     ctrl = afx.make_controller(name, **{**gains, **parse_sets(args.gains)})
     out = {k: float(v) for k, v in afx.fixed_time_bounds(ctrl).items()}
+    per_joint = {k: v.tolist() for k, v in afx.per_joint_bounds(ctrl).items() if v.ndim}
+    if per_joint:  # the bounds above are the largest of these
+        out["per_joint"] = per_joint
     ratios = args.ratios if args.ratios is not None else list(_DEFAULT_RATIOS)
     out["T20"] = [{"ratio": r, "T20": float(afx.T20(ctrl, r))} for r in ratios]
     out["gains"] = afx.gains(ctrl)
     if args.json:
         print_json(out)
         return 0
-    print(f"{args.controller} bounds (s):")
+    print(f"{args.controller} bounds (s{', the largest over the joints' if per_joint else ''}):")
     print(f"  T1  = {out['T1']:.6g}  (eq. 16)    T1_tight  = {out['T1_tight']:.6g}")
     print(f"  T2  = {out['T2']:.6g}  (eq. 28)    T2_tight  = {out['T2_tight']:.6g}")
     print(f"  T10 = {out['T10']:.6g}  (eq. 29)    T10_tight = {out['T10_tight']:.6g}")
+    for k, v in per_joint.items():
+        print(f"  {k:9s} per joint: {', '.join(f'{x:.4g}' for x in v)}")
     for row in out["T20"]:
         print(f"  T20(Phi/V_a = {row['ratio']:g}) = {row['T20']:.6g}  (eq. 43)")
     return 0

@@ -87,8 +87,7 @@ def run(args):
     )
     gains = {}
     if problem is not None:
-        gains = problem.gains_for("fxntsm", shared="the settling study compares with the bounds of one gain "
-                                  "per surface term")
+        gains = problem.gains_for("fxntsm")
         for _, dt in cfg.dt_bands:
             afx.check_sampling(problem.system().actuation, dt)
     gains.update(parse_sets(args.gains))
