@@ -155,7 +155,7 @@ def T20(ctrl, ratio):
     σ2 = 2^{(γ20+1)/2} γ2 (1 − Φ/V_a)^{(γ20+1)/2} (eqs. 42–43); per-joint γ1, γ2 enter by their
     smallest values, γ10 and γ20 must be shared (module docstring).
 
-    Φ/V_a ∈ [0, 1) is a property of the state, not of the gains: T20 equals T10 at 0 and
+    Φ/V_a ∈ [0, 1) is a property of the state, not of the gains: T20 equals T10 at 0 (shared gains) and
     diverges as Φ/V_a → 1 (i.e. as s → 0 with an adaptation error left), so eq. 43 is
     not a fixed time unless Φ/V_a is bounded away from 1. Element-wise in ``ratio``.
     """

@@ -266,19 +266,28 @@ def plot_settling(fx: dict, nt: dict, bounds: dict, controller, cfg: StudyConfig
     axes[1].legend(fontsize=7.5, loc="upper left")
 
     # Exact settling time of the sliding-phase laws (ė = −θ1 sig^η1(e) [− θ2 sig^η2(e)]) to ε.
+    # One curve per distinct law of the joints (one with shared gains).
     c = controller
+    per = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, float)) for v in (c.theta1, c.eta1, c.theta2, c.eta2)))
+    laws = {}
+    for j, law in enumerate(zip(*(p.tolist() for p in per))):
+        laws.setdefault(law, []).append(j + 1)
     x = np.geomspace(max(cfg.epsilon, cfg.e0_min), 1e6, 300)
-    fxt = np.asarray(afx.scalar_settling_time(c.theta1, c.eta1, c.theta2, c.eta2, x)
-                     - afx.scalar_settling_time(c.theta1, c.eta1, c.theta2, c.eta2, cfg.epsilon))
-    ntt = np.asarray(afx.finite_time_settling(c.theta1, c.eta1, x) - afx.finite_time_settling(c.theta1, c.eta1, cfg.epsilon))
     ax = axes[2]
-    ax.plot(x, fxt, color="tab:blue", label="FxNTSM surface (→ T1_tight − T(ε) as |e(0)| → ∞)")
-    ax.plot(x, ntt, color="tab:orange", label="NTSM surface (θ2 = 0: unbounded)")
+    ntt_max = 0.0
+    for i, ((th1, e1, th2, e2), joints) in enumerate(laws.items()):
+        fxt = np.asarray(afx.scalar_settling_time(th1, e1, th2, e2, x) - afx.scalar_settling_time(th1, e1, th2, e2, cfg.epsilon))
+        ntt = np.asarray(afx.finite_time_settling(th1, e1, x) - afx.finite_time_settling(th1, e1, cfg.epsilon))
+        which = f", joint {', '.join(map(str, joints))}" if len(laws) > 1 else ""
+        ax.plot(x, fxt, color="tab:blue", ls=("-", "-.", ":")[i % 3],
+                label=f"FxNTSM surface{which} (→ T1_tight − T(ε) as |e(0)| → ∞)")
+        ax.plot(x, ntt, color="tab:orange", ls=("-", "-.", ":")[i % 3], label=f"NTSM surface{which} (θ2 = 0: unbounded)")
+        ntt_max = max(ntt_max, float(ntt[np.searchsorted(x, 1e4)]))
     ax.axhline(bounds["T1_tight"], color="tab:red", ls="--", lw=1.2, label=f"T1_tight = {bounds['T1_tight']:.3f} s")
     ax.axhline(bounds["T1"], color="k", ls="--", lw=1.2, label=f"T1 (eq. 16) = {bounds['T1']:.3f} s")
     ax.axvspan(cfg.e0_min, cfg.e0_max, color="0.9", label="range simulated on the arm")
     ax.set_xscale("log")
-    ax.set_ylim(0, max(1.1 * bounds["T1"], 1.05 * float(ntt[np.searchsorted(x, 1e4)])))
+    ax.set_ylim(0, max(1.1 * bounds["T1"], 1.05 * ntt_max))
     ax.set_xlabel("initial error |e(0)| (rad)")
     ax.set_ylabel("time from e(0) to |e| ≤ ε on s = 0 (s)")
     ax.set_title("exact sliding-phase law (scalar, per joint)")
