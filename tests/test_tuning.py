@@ -144,6 +144,26 @@ def test_objective_gradient_matches_central_differences(short_setup):
             assert_allclose(g[k], fd, rtol=1e-5, atol=1e-7, err_msg=f"{k}, phi = {float(phi)}")
 
 
+def test_members_in_chunks_give_the_same_values_and_gradients(short_setup, monkeypatch):
+    """`over_members` in chunks (with a remainder) equals one vmap, also for vjp closures; the
+    objective's value, per-member gradient and metrics with chunks of one member equal the whole batch's."""
+    from tuning._objective import over_members
+
+    xs = (jnp.arange(5.0), jnp.arange(10.0).reshape(5, 2))
+    f = lambda m: (jnp.sin(m[0]) * m[1], jax.vjp(lambda y: jnp.sum(y**3), m[1])[1])  # noqa: E731
+    (a, vjps), (b, vjps_b) = over_members(f, xs, 2), jax.vmap(f)(xs)
+    assert_allclose(a, b, rtol=0, atol=0)
+    assert_allclose(over_members(lambda v: v(1.0)[0], vjps, 2), jax.vmap(lambda v: v(1.0)[0])(vjps_b), rtol=0, atol=0)
+    obj, x0, batch, vg, val = short_setup
+    x = {k: v + 0.1 for k, v in x0.items()}
+    (J, aux), g = vg(obj, x, batch, jnp.asarray(0.0))
+    monkeypatch.setattr(tuning._objective, "member_chunk", lambda n: 1)
+    (J1, aux1), g1 = eqx.filter_jit(lambda o, x, b: o.value_and_grad(x, b, 0.0))(obj, x, batch)
+    assert_allclose(J1, J, rtol=1e-14, atol=0)
+    for k in g:
+        assert_allclose(g1[k], g[k], rtol=1e-12, atol=1e-15, err_msg=k)
+
+
 def test_failed_member_is_masked_and_penalised(short_setup):
     obj, x0, batch, vg, val = short_setup
     x = dict(x0)

@@ -7,7 +7,8 @@ by default the same B at every step (full-batch: the penalties then see the batc
 own energy, not a minibatch's noisy estimate of it); with ``pool`` > B, a fresh
 minibatch of B from a pool at every step (drawn from the seed and the step).
 The training setting is cheaper than the paper's (default T = 4 s, dt = 1e-3 s);
-adam with a cosine-decayed learning rate (0.2 → 0.002 by default). The law trained
+adam with a cosine-decayed learning rate (0.2 → 0.002 by default), with step
+rejection on the fixed batch (`tuning._tuner`; the result is then the last accepted iterate). The law trained
 is the exact one by default (φ0 = φ1 = 0; its fractional powers with the surrogate
 gradient δ of ``grad_floor``); φ0, φ1 > 0 train the smoothed sign s/(|s| + φ), φ
 annealed from φ0 to φ1. The energy penalty is softer than the others (w_E = 10) and
@@ -18,7 +19,7 @@ law (φ = 0) on a held-out batch drawn with another key, at the paper setting
 (T = 10 s, dt = 1e-3 s), for the starting gains, the tuned gains and the
 derivative-free baseline given the same number of simulated trajectories.
 
-A checkpoint (``checkpoint.npz``: x_k and the `TunerState` (k, the optax state) serialised by
+A checkpoint (``checkpoint.npz``: x_k and the `TunerState` (k, the optax state, the anchor, the step scale) serialised by
 `equinox.tree_serialise_leaves`, the history and the configuration) is written every
 ``checkpoint_every`` steps to a temporary file then moved into place with `os.replace`, so a
 kill at any time leaves either the previous or the next checkpoint. Batches are pure functions of the seed and the

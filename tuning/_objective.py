@@ -50,6 +50,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import afxntsm_jax as afx
+from afxntsm_jax._fast import member_chunk
 from afxntsm_jax._simulate import OK
 
 from ._bijections import GainSpace
@@ -174,6 +175,19 @@ def _aggregate(raw, status, ref, weights: Weights, objective: str = "rms", alpha
     return loss, aux
 
 
+def over_members(f, members, chunk: int):
+    """``jax.vmap(f)(members)``, in chunks of ``chunk`` members (`jax.lax.map`) when there are more
+    (`afxntsm_jax._fast.member_chunk`: the same values, a cache-sized working set). The members are
+    padded to whole chunks with copies of the last (`lax.map` would trace a remainder apart, and
+    vjp closures of two traces cannot be stacked); the copies' results are dropped."""
+    B = jax.tree_util.tree_leaves(members)[0].shape[0]
+    if B <= chunk:
+        return jax.vmap(f)(members)
+    pad = -B % chunk
+    whole = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, 0)]), members)
+    return jax.tree_util.tree_map(lambda x: x[:B], jax.lax.map(f, whole, batch_size=chunk))
+
+
 def _select(keep, tree):
     """Zeroes the members (leading axis) of ``tree`` where ``keep`` is False; a select, so NaN-safe."""
     return jax.tree_util.tree_map(
@@ -209,9 +223,14 @@ class Objective(eqx.Module):
     def aggregate(self, raw, status, ref):
         return _aggregate(raw, status, ref, self.weights, self.objective, self.alpha)
 
+    def _over_members(self, f, batch: Scenarios):
+        """f(q0, dq0, t_f, system) of every member (`over_members`)."""
+        members = (batch.q0, batch.dq0, batch.t_f, batch.system)
+        return over_members(lambda m: f(*m), members, member_chunk(self.system.n))
+
     def terms(self, params, batch: Scenarios, phi=0.0):
         """Raw terms (B, 5) in the order of `TERMS`, and status (B,), of every member."""
-        return jax.vmap(lambda *m: self._member(params, *m, phi))(batch.q0, batch.dq0, batch.t_f, batch.system)
+        return self._over_members(lambda *m: self._member(params, *m, phi), batch)
 
     def __call__(self, params, batch: Scenarios, phi=0.0):
         """J and aux = {terms: (Σ c / Σ c⁰ over ok members, X_E, X_U, X_C, S − β_S S⁰), fail_fraction}."""
@@ -237,9 +256,9 @@ class Objective(eqx.Module):
             raw, vjp_fn, status = jax.vjp(f, params, has_aux=True)
             return raw, status, vjp_fn
 
-        raw, status, vjps = jax.vmap(one)(batch.q0, batch.dq0, batch.t_f, batch.system)
+        raw, status, vjps = self._over_members(one, batch)
         (loss, aux), ct = jax.value_and_grad(self.aggregate, has_aux=True)(raw, status, batch.ref)
-        per = jax.vmap(lambda v, c: v(c)[0])(vjps, ct)  # {name: (B,)}
+        per = over_members(lambda vc: vc[0](vc[1])[0], (vjps, ct), member_chunk(self.system.n))  # {name: (B,)}
         stacked = jnp.concatenate([x.reshape(x.shape[0], -1) for x in jax.tree_util.tree_leaves(per)], axis=-1)  # (B, P)
         ok = status == OK
         finite = jnp.all(jnp.isfinite(stacked), axis=-1)
@@ -260,7 +279,7 @@ class Objective(eqx.Module):
         def one(q0, dq0, t_f, system):
             return member_metrics(gains, self.system if system is None else system, q0, dq0, t_f, phi, self.opts)
 
-        return jax.vmap(one)(batch.q0, batch.dq0, batch.t_f, batch.system)
+        return self._over_members(one, batch)
 
 
 def make_objective(system, space: GainSpace, opts: afx.SimOptions, weights: Weights = Weights(),

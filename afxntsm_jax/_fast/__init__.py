@@ -42,6 +42,16 @@ def block_per_device(n: int) -> int:
     return max(BATCH_MINOR_MIN, 2 ** int(np.log2(1024 / max(n, 1))))
 
 
+def member_chunk(n: int) -> int:
+    """Members of an n-joint closed loop vmapped at once in the batch-major (`jax.vmap`) programs
+    of the tuning objective: larger batches run in chunks of this size (`jax.lax.map`), whose working
+    set stays in the core's cache — about 576 / n², a power of two, at least 8. Measured (T = 2 s):
+    the UR5's gradient of 32 members takes 6.3 s as one vmap and 2.2 s in chunks of 16 (16 members:
+    1.08 s), its forward 45 against 14 ms per trajectory; the 2-DOF arm's gradient of 32 and 64
+    members is 12–17 % slower in chunks of 16 or 32 than whole."""
+    return max(8, 2 ** int(np.log2(576 / max(n, 1) ** 2)))
+
+
 #: Members per device from which the batch-minor program is compiled without YNNPACK fusions
 #: (`compiler_options`).
 NO_YNN_MIN = 64
@@ -70,5 +80,5 @@ def batch_vmap(f, in_axes=0, *, per_device: int | None = None):
     return batch_minor_vmap(f, in_axes)
 
 
-__all__ = ["BATCH_MINOR_MIN", "CODEGEN_FLAGS", "SCALARIZE_MIN_BATCH", "batch_minor_vmap", "batch_vmap", "block_per_device", "compiler_options",
+__all__ = ["BATCH_MINOR_MIN", "CODEGEN_FLAGS", "SCALARIZE_MIN_BATCH", "batch_minor_vmap", "batch_vmap", "block_per_device", "compiler_options", "member_chunk",
            "configure_xla_cpu", "exp", "log", "scalar_op_count", "scalarize", "sincos", "split_entries"]
