@@ -15,7 +15,7 @@ with the accepted iterates only). It keeps the tuner off the cliffs of the sampl
 step of every gain at once makes the loop chatter and J jump 2–20-fold: adam, which scales its
 steps by the root mean square of the past gradients, otherwise carries such a gradient for the
 rest of the run (the UR5 problem, seed 1, 60 steps: J 0.74 without at learning rate 0.1, 0.57 with
-at 0.15; at 0.1, 30 steps, 0.88 without and 0.67 with). J must be
+at 0.15; at 0.1, the best J of 20 steps 0.88 without, of 30 steps 0.67 with). J must be
 comparable between steps: the same batch every step and a fixed φ.
 """
 
