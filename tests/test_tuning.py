@@ -433,6 +433,33 @@ def test_cli_tune_sigkill_then_resume_equals_uninterrupted(full_run, tmp_path):
     assert len(json.load(open(out / "history.json"))) == 60
 
 
+def test_resume_with_step_rejection_equals_uninterrupted(tmp_path):
+    """The fixed batch (rejection on) at a learning rate that overshoots: a run checkpointed at step 5
+    by hand and resumed by `tuning.train` ends on bitwise the gains of an uninterrupted run; the
+    result is the anchor, the last accepted iterate (its J the last accepted row's)."""
+    cfg = tuning.TuneConfig(steps=12, batch=2, train_t1=0.5, train_dt=5e-3, checkpoint_every=4, learning_rate=2.0,
+                            heldout_batch=2)
+    setup = tuning.Setup(cfg)
+    assert setup.rejects
+    x_full, history = tuning.train(setup, tmp_path / "full", progress=False)
+    assert sum(r["rejected"] for r in history) >= 1
+    accepted = [r["loss"] for r in history if not r["rejected"]]
+    assert_allclose(float(tuning._loop._value(setup.objective, x_full, setup.train_batch)), accepted[-1], rtol=1e-13, atol=0)
+    params, state = setup.x0, setup.tuner.init(setup.x0)
+    rows = []
+    for k in range(5):
+        new, state, m = setup.tuner.step(params, state, setup.batch(k))
+        rows.append(tuning._loop._row(k, params, m, setup.space, 0.0))
+        params = new
+    os.makedirs(tmp_path / "killed")
+    tuning.save_checkpoint(tmp_path / "killed", cfg, params, state, rows)
+    x_resumed, resumed = tuning.train(setup, tmp_path / "killed", checkpoint=tmp_path / "killed" / tuning.CHECKPOINT,
+                                      progress=False)
+    assert [r["loss"] for r in resumed] == [r["loss"] for r in history]
+    for k in x_full:
+        assert float(x_resumed[k]) == float(x_full[k]), k
+
+
 #: Kill points (K-th write of the checkpoint, phase), drawn once from a seeded RNG: 5 runs, each
 #: resuming the last (a run writes 20 checkpoints: every 3 of 60 steps).
 _RNG = np.random.default_rng(15)
