@@ -118,16 +118,23 @@ def _T1(ctrl):
     return _lemma1_on_half_square(s.theta1, s.eta1, s.theta2, s.eta2)
 
 
+def _T2(ctrl):
+    return _lemma1_on_half_square(*_reaching(ctrl))
+
+
 def _T1_tight(ctrl):
     s = _surface(ctrl)
     return tight_bound(s.theta1, s.eta1, s.theta2, s.eta2)
 
 
+def _T2_tight(ctrl):
+    return tight_bound(*_reaching(ctrl))
+
+
 def per_joint_bounds(ctrl) -> dict:
     """{"T1", "T2", "T10", "T1_tight", "T2_tight", "T10_tight"}, each joint's (shape of the gains:
     () for shared gains, (n,) for per-joint ones), s."""
-    t1, t2 = _T1(ctrl), _lemma1_on_half_square(*_reaching(ctrl))
-    t1_tight, t2_tight = _T1_tight(ctrl), tight_bound(*_reaching(ctrl))
+    t1, t2, t1_tight, t2_tight = _T1(ctrl), _T2(ctrl), _T1_tight(ctrl), _T2_tight(ctrl)
     return dict(T1=t1, T2=t2, T10=t1 + t2, T1_tight=t1_tight, T2_tight=t2_tight, T10_tight=t1_tight + t2_tight)
 
 
@@ -140,12 +147,12 @@ def T1(ctrl):
 def T2(ctrl):
     """Reaching-phase bound (eq. 28), s: T2 = 1/(2^{(γ10+1)/2} γ1 (1 − (γ10+1)/2))
     + 1/(2^{(γ20+1)/2} γ2 ((γ20+1)/2 − 1)) (the largest over the joints)."""
-    return jnp.max(_lemma1_on_half_square(*_reaching(ctrl)))
+    return jnp.max(_T2(ctrl))
 
 
 def T10(ctrl):
     """Fixed settling-time bound of FxNTSM, T10 = T1 + T2 (eq. 29; max_i (T1_i + T2_i) per joint), s."""
-    return jnp.max(per_joint_bounds(ctrl)["T10"])
+    return jnp.max(_T1(ctrl) + _T2(ctrl))
 
 
 def T20(ctrl, ratio):
@@ -177,13 +184,13 @@ def T2_tight(ctrl):
     """Least upper bound of the reaching time of ṡ = −γ1 sig^{γ10}(s) − γ2 sig^{γ20}(s) per
     joint, T*(γ1, γ10, γ2, γ20) (the largest over the joints), s: a bound on the reaching time
     under Assumption 1."""
-    return jnp.max(tight_bound(*_reaching(ctrl)))
+    return jnp.max(_T2_tight(ctrl))
 
 
 def T10_tight(ctrl):
     """T10_tight = T1_tight + T2_tight (max_i over the joints' sums), s: a settling-time bound
     tighter than T10 (eq. 29)."""
-    return jnp.max(per_joint_bounds(ctrl)["T10_tight"])
+    return jnp.max(_T1_tight(ctrl) + _T2_tight(ctrl))
 
 
 def fixed_time_bounds(ctrl) -> dict:

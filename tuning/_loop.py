@@ -213,11 +213,16 @@ class Setup:
         #: The fixed batch of the derivative-free baseline (and of the reported training loss).
         self.train_batch = self.pool.take(jnp.arange(cfg.batch))
         self.heldout_raw = heldout
-        #: Whether J is comparable between steps (the same batch, the exact law): then steps are
-        #: rejected (`TuneConfig.step_rejection`) and the result is the last accepted iterate.
-        self.rejects = cfg.pool in (None, cfg.batch) and cfg.phi0 == 0 and cfg.step_rejection < float("inf")
+        # Steps are rejected (`TuneConfig.step_rejection`) only where J is comparable between steps:
+        # the same batch at every step and the exact law.
+        comparable = cfg.pool in (None, cfg.batch) and cfg.phi0 == 0
         self.tuner = Tuner(self.objective, optimizer, cfg.steps, cfg.phi0, cfg.phi1,
-                           cfg.step_rejection if self.rejects else float("inf"))
+                           cfg.step_rejection if comparable else float("inf"))
+
+    @property
+    def rejects(self) -> bool:
+        """Whether steps are rejected: then the result is the last accepted iterate."""
+        return self.tuner.rejection < float("inf")
 
     def heldout(self):
         """(objective, calibrated batch) of the held-out evaluation."""

@@ -223,14 +223,17 @@ class Objective(eqx.Module):
     def aggregate(self, raw, status, ref):
         return _aggregate(raw, status, ref, self.weights, self.objective, self.alpha)
 
-    def _over_members(self, f, batch: Scenarios):
-        """f(q0, dq0, t_f, system) of every member (`over_members`)."""
-        members = (batch.q0, batch.dq0, batch.t_f, batch.system)
+    def _over_members(self, f, members):
+        """f(*member) of every member of the tuple ``members`` (leading axis B; `over_members`)."""
         return over_members(lambda m: f(*m), members, member_chunk(self.system.n))
+
+    @staticmethod
+    def _scenarios(batch: Scenarios):
+        return batch.q0, batch.dq0, batch.t_f, batch.system
 
     def terms(self, params, batch: Scenarios, phi=0.0):
         """Raw terms (B, 5) in the order of `TERMS`, and status (B,), of every member."""
-        return self._over_members(lambda *m: self._member(params, *m, phi), batch)
+        return self._over_members(lambda *m: self._member(params, *m, phi), self._scenarios(batch))
 
     def __call__(self, params, batch: Scenarios, phi=0.0):
         """J and aux = {terms: (Σ c / Σ c⁰ over ok members, X_E, X_U, X_C, S − β_S S⁰), fail_fraction}."""
@@ -256,9 +259,9 @@ class Objective(eqx.Module):
             raw, vjp_fn, status = jax.vjp(f, params, has_aux=True)
             return raw, status, vjp_fn
 
-        raw, status, vjps = self._over_members(one, batch)
+        raw, status, vjps = self._over_members(one, self._scenarios(batch))
         (loss, aux), ct = jax.value_and_grad(self.aggregate, has_aux=True)(raw, status, batch.ref)
-        per = over_members(lambda vc: vc[0](vc[1])[0], (vjps, ct), member_chunk(self.system.n))  # {name: (B,)}
+        per = self._over_members(lambda v, c: v(c)[0], (vjps, ct))  # {name: (B,)}
         stacked = jnp.concatenate([x.reshape(x.shape[0], -1) for x in jax.tree_util.tree_leaves(per)], axis=-1)  # (B, P)
         ok = status == OK
         finite = jnp.all(jnp.isfinite(stacked), axis=-1)
@@ -279,7 +282,7 @@ class Objective(eqx.Module):
         def one(q0, dq0, t_f, system):
             return member_metrics(gains, self.system if system is None else system, q0, dq0, t_f, phi, self.opts)
 
-        return self._over_members(one, batch)
+        return self._over_members(one, self._scenarios(batch))
 
 
 def make_objective(system, space: GainSpace, opts: afx.SimOptions, weights: Weights = Weights(),
