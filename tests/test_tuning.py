@@ -498,6 +498,16 @@ def test_cli_tune_rejects_existing_checkpoint_and_bad_values(tmp_path):
     assert cli.main(["tune", "--out", str(tmp_path / "y"), "--batch", "4", "--pool", "2"]) == 2
 
 
+def test_cli_tune_step_rejection_bad_values_are_one_line_and_touch_nothing(tmp_path, capsys):
+    from afxntsm_jax import cli
+
+    for value in ("-1", "nan", "x"):
+        assert cli.main(["tune", "--out", str(tmp_path / "z"), "--step-rejection", value]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--step-rejection" in err[0] and repr(value) in err[0], err
+    assert not (tmp_path / "z").exists()
+
+
 def test_tune_three_links(capsys):
     """links = 3: the default 3-link loop, 3-joint scenarios around its q(0), per-joint metrics of length 3
     (no optimiser step: compiling the N = 3 gradient takes ~1 min on this machine)."""
