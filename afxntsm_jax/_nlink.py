@@ -30,7 +30,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._checks import array_field, check, positive
-from ._numerics import reverse_cumsum, solve_small
+from ._dynamics import forward_dynamics
+from ._numerics import reverse_cumsum
 
 _PER_LINK = ("m", "l", "r", "J")
 
@@ -175,13 +176,13 @@ class NLinkArm(eqx.Module):
         return self.kinetic_energy(q, dq) + self.potential_energy(q)
 
     def inverse_dynamics(self, q, dq, ddq):
-        """τ = M(q) q̈ + C(q, q̇) q̇ + G(q) (eq. 1) by one RNEA, shape (..., n)."""
+        """τ = M(q) q̈ + C(q, q̇) q̇ + G(q) (eq. 1) by one RNEA, shape (..., n) (q̈ = None: zero)."""
         return self._rnea(q, dq, ddq)
 
     def forward_dynamics(self, q, dq, tau):
-        """q̈ = M(q)⁻¹ (τ − C(q, q̇) q̇ − G(q)) (eq. 1; CRBA, RNEA, a Cholesky solve), shape (..., n)."""
-        M, rhs = jnp.broadcast_arrays(self._M(q), (tau - self._rnea(q, dq))[..., None])
-        return jnp.vectorize(solve_small, signature="(n,n),(n)->(n)")(M, rhs[..., 0])
+        """q̈ = M(q)⁻¹ (τ − C(q, q̇) q̇ − G(q)) (eq. 1; CRBA, RNEA, an LDLᵀ solve), shape (..., n);
+        differentiated by the analytical rule of `afxntsm_jax._dynamics`."""
+        return forward_dynamics(self, q, dq, tau)
 
 
 #: Link parameters of the §6 arm: link 1 and link 2 (true masses).

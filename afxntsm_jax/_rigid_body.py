@@ -55,7 +55,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._checks import check, is_concrete
-from ._numerics import reverse_cumsum, solve_small
+from ._dynamics import forward_dynamics
+from ._numerics import reverse_cumsum
 
 JOINT_TYPES = ("revolute", "prismatic")
 
@@ -303,14 +304,13 @@ class RigidBodyArm(eqx.Module):
         return self._rnea(q, None, None, gravity=True)
 
     def inverse_dynamics(self, q, dq, ddq):
-        """τ = M(q) q̈ + C(q, q̇) q̇ + G(q) by RNEA, shape (..., n)."""
+        """τ = M(q) q̈ + C(q, q̇) q̇ + G(q) by RNEA, shape (..., n) (q̈ = None: zero)."""
         return self._rnea(q, dq, ddq, gravity=True)
 
     def forward_dynamics(self, q, dq, tau):
-        """q̈ = M(q)⁻¹ (τ − C(q, q̇) q̇ − G(q)) (eq. 1; CRBA, RNEA, then a Cholesky solve), shape (..., n)."""
-        M, rhs = self._crba(q), tau - self._rnea(q, dq, None, gravity=True)
-        M, rhs = jnp.broadcast_arrays(M, rhs[..., None])
-        return jnp.vectorize(solve_small, signature="(n,n),(n)->(n)")(M, rhs[..., 0])
+        """q̈ = M(q)⁻¹ (τ − C(q, q̇) q̇ − G(q)) (eq. 1; CRBA, RNEA, then an LDLᵀ solve), shape (..., n);
+        differentiated by the analytical rule of `afxntsm_jax._dynamics`."""
+        return forward_dynamics(self, q, dq, tau)
 
     def kinetic_energy(self, q, dq):
         """T = ½ Σ v̂ᵢ · Îᵢ v̂ᵢ = ½ q̇ᵀ M q̇ (body velocities as in RNEA), J."""

@@ -303,23 +303,25 @@ def _checkpoint(eqn, ins, B):
 
 
 def _custom_jvp_call(eqn, ins, B):
-    """A `jax.custom_jvp` function kept as one (every operand batched), its rule interpreted too."""
+    """A `jax.custom_jvp` function kept as one, its rule interpreted too; the unbatched operands
+    (an arm's parameters) stay unbatched, and so do their tangents (of the same shapes)."""
     if not any(map(_is_b, ins)):
         return None
     p = eqn.params
     call, nc, jvp_fun = p["call_jaxpr"], p["num_consts"], p["jvp_jaxpr_fun"]
-    xs = [_to_batched(v, var.aval.shape, B) for v, var in zip(ins, eqn.invars)]
+    flags = [_is_b(v) for v in ins]
+    xs = [_raw(v) for v in ins]
     out_shapes = [v.aval.shape for v in eqn.outvars]
     batched = lambda vals, shapes: [_to_batched(v, s, B) for v, s in zip(vals, shapes)]  # noqa: E731
 
     @jax.custom_jvp
     def f(*xs):
-        return batched(_eval(call.jaxpr, call.consts, [_Batched(x) for x in xs], B), out_shapes)
+        return batched(_eval(call.jaxpr, call.consts, _mark(xs, flags), B), out_shapes)
 
     @f.defjvp
     def f_jvp(primals, tangents):
         jvp_jaxpr, consts, out_zeros = jvp_fun.call_wrapped(*[False] * (len(ins) - nc))
-        args = [_Batched(x) for x in primals[nc:]] + [_Batched(t) for t in tangents[nc:]]
+        args = _mark(primals[nc:], flags[nc:]) + _mark(tangents[nc:], flags[nc:])
         outs = _eval(jvp_jaxpr, consts, args, B)
         primal, nonzero = batched(outs[:len(out_zeros)], out_shapes), iter(outs[len(out_zeros):])
         tangent = [jnp.zeros_like(o) if z else _to_batched(next(nonzero), s, B)
