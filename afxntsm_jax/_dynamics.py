@@ -8,18 +8,27 @@ the RNEA of the arm. Differentiating the identity ID(p, q, q̇, FD(p, q, q̇, τ
 (Carpentier & Mansard, "Analytical derivatives of rigid body dynamics algorithms", RSS 2018):
 one tangent RNEA and one more solve with M, instead of differentiating the CRBA and the
 factorisation of M. The identity holds for physical parameters (a symmetric inertia: a
-non-symmetric one makes M(q) differ from ∂ID/∂q̈). The rule is a `jax.custom_jvp`, so forward and reverse mode both use it,
-and only the inputs that carry a tangent are differentiated (symbolic zeros).
-Measured on the UR5 tuning objective (16 members, T = 2 s, 1 kHz sampled law): the gradient
-9 % faster and compiled in 49 s rather than 65 s, equal to autodiff of the formula to 2e-16
-of its largest entry.
+non-symmetric one makes M(q) differ from ∂ID/∂q̈). The rule is a `jax.custom_jvp`, so forward
+and reverse mode both use it, and only the inputs that carry a tangent are differentiated
+(symbolic zeros).
+
+M(q) and q̈ are named (`SAVED`) for the rollout's rematerialisation policy: a reverse pass
+through the time loop stores them per step and recomputes the rest of the step, so it runs no
+CRBA and no factorisation of M again. Measured on the UR5 tuning objective (16 members,
+T = 2 s, 1 kHz sampled law, one device): the gradient 0.93–1.00 s with autodiff of the formula,
+0.93 s with the rule, 0.78 s with the rule and `SAVED` (the forward 0.20 s), compiled in 34 s
+rather than 55–65 s; equal to autodiff of the formula to 2e-16 of its largest entry.
 """
 
 import jax
 import jax.numpy as jnp
+from jax.ad_checkpoint import checkpoint_name
 from jax.custom_derivatives import SymbolicZero
 
 from ._numerics import solve_small
+
+#: Names (`jax.ad_checkpoint.checkpoint_name`) of the values a rematerialised reverse pass stores.
+SAVED = ("fd_M", "fd_ddq")
 
 
 def _solve(M, b):
@@ -36,8 +45,8 @@ def forward_dynamics(arm, q, dq, tau):
 
 def _jvp(primals, tangents):
     arm, q, dq, tau = primals
-    M = arm.M(q)
-    ddq = _solve(M, tau - arm.inverse_dynamics(q, dq, None))
+    M = checkpoint_name(arm.M(q), SAVED[0])
+    ddq = checkpoint_name(_solve(M, tau - arm.inverse_dynamics(q, dq, None)), SAVED[1])
     leaves, treedef = jax.tree_util.tree_flatten((arm, q, dq))
     dleaves = jax.tree_util.tree_leaves(tangents[:3], is_leaf=lambda t: isinstance(t, SymbolicZero))
     moving = [i for i, t in enumerate(dleaves) if not isinstance(t, SymbolicZero)]
