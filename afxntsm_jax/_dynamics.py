@@ -36,17 +36,22 @@ def _solve(M, b):
     return jnp.vectorize(solve_small, signature="(n,n),(n)->(n)")(M, b[..., 0])
 
 
+def M_and_ddq(arm, q, dq, tau):
+    """(M(q), q̈ = M(q)⁻¹ (τ − ID(q, q̇, 0))), differentiated by autodiff (no rule)."""
+    M = arm.M(q)
+    return M, _solve(M, tau - arm.inverse_dynamics(q, dq, None))
+
+
 @jax.custom_jvp
 def forward_dynamics(arm, q, dq, tau):
     """q̈ = M(q)⁻¹ (τ − ID(q, q̇, 0)) for an ``arm`` with ``M(q)`` and ``inverse_dynamics(q, q̇, q̈)``
     (q̈ = None: zero), states (..., n); its derivative by the rule of the module docstring."""
-    return _solve(arm.M(q), tau - arm.inverse_dynamics(q, dq, None))
+    return M_and_ddq(arm, q, dq, tau)[1]
 
 
 def _jvp(primals, tangents):
     arm, q, dq, tau = primals
-    M = checkpoint_name(arm.M(q), SAVED[0])
-    ddq = checkpoint_name(_solve(M, tau - arm.inverse_dynamics(q, dq, None)), SAVED[1])
+    M, ddq = (checkpoint_name(x, name) for x, name in zip(M_and_ddq(*primals), SAVED))
     leaves, treedef = jax.tree_util.tree_flatten((arm, q, dq))
     dleaves = jax.tree_util.tree_leaves(tangents[:3], is_leaf=lambda t: isinstance(t, SymbolicZero))
     moving = [i for i, t in enumerate(dleaves) if not isinstance(t, SymbolicZero)]

@@ -43,6 +43,7 @@ _SOLVERS = {
 #: Solvers with an embedded error estimate (usable with ``adaptive=True``).
 ADAPTIVE_SOLVERS = tuple(k for k, v in _SOLVERS.items() if getattr(getattr(v, "tableau", None), "b_error", None)
                          is not None)
+#: What the per-step checkpoint of a reverse pass stores: M(q) and q̈ of each forward-dynamics call.
 _REMAT_POLICY = jax.checkpoint_policies.save_only_these_names(*SAVED)
 #: Most integration steps of one run (the step counter is a 32-bit integer).
 MAX_STEPS = 2**31 - 1
@@ -258,7 +259,6 @@ def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, den
             body = scalarize(on_entries(step_body(loop=False)), otherwise=on_entries(step_body(loop=True)))
         else:
             body = step_body(loop=True)
-        # Rematerialised in a reverse pass, except M(q) and q̈ of each forward-dynamics call (`_dynamics`)
         body = jax.checkpoint(body, prevent_cse=False, policy=_REMAT_POLICY)  # prevent_cse: safe inside scan
         carry, stacked = jax.lax.scan(body, carry0, jnp.arange(N))
         yN, status, m, ctl = rebuild(carry) if scalarized else carry

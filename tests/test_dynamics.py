@@ -19,7 +19,7 @@ import pytest
 from conftest import assert_allclose
 
 import afxntsm_jax as afx
-from afxntsm_jax._dynamics import _solve
+from afxntsm_jax._dynamics import M_and_ddq, forward_dynamics
 from afxntsm_jax._fast import batch_minor_vmap
 from afxntsm_jax._nlink import nlink_plant
 from afxntsm_jax._urdf import load_urdf_string
@@ -30,7 +30,7 @@ RTOL = 1e-10
 
 def plain(arm, q, dq, tau):
     """The formula, differentiated by autodiff (no rule)."""
-    return _solve(arm.M(q), tau - arm.inverse_dynamics(q, dq, None))
+    return M_and_ddq(arm, q, dq, tau)[1]
 
 
 def _arms():
@@ -61,7 +61,8 @@ def close(a, b):
 
 
 def fd(a, q, dq, t):
-    return a.forward_dynamics(q, dq, t)
+    """The rule, called directly: the URDF arm's `forward_dynamics`; the planar arm's own uses autodiff."""
+    return forward_dynamics(a, q, dq, t)
 
 
 @eqx.filter_jit
