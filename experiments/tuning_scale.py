@@ -179,7 +179,7 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--train-t-final", type=float, default=2.0)
-    ap.add_argument("--heldout-batch", type=int, default=32)
+    ap.add_argument("--heldout-batch", type=int, default=256)
     ap.add_argument("--lr", type=float, default=0.15)
     ap.add_argument("--objective", default="rms")
     ap.add_argument("--baselines", default="cmaes,nelder-mead")

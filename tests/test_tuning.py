@@ -177,7 +177,7 @@ def test_failed_member_is_masked_and_penalised(short_setup):
 def test_step_rejection_backtracks_to_the_anchor_and_off_is_plain_optax(short_setup):
     """A step of sgd far too long (every gain × e^±~10: the rollout fails, J = w_fail) is rejected:
     the next iterate is the anchor's update at half the length, and so on until J ≤ (1 + ρ) J⁰;
-    then the step regrows ×1.25. With ρ = ∞ the same steps are plain sgd."""
+    then the step regrows ×2 (`GROW`). With ρ = ∞ the same steps are plain sgd."""
     import optax
 
     obj, x0, batch, vg, val = short_setup
@@ -204,7 +204,7 @@ def test_step_rejection_backtracks_to_the_anchor_and_off_is_plain_optax(short_se
             assert_allclose(x[k], x0[k] - scale * lr * g0[k], rtol=1e-13, atol=1e-15)
         assert rejections < 15
     assert rejections >= 1 and float(m["loss"]) <= 1.02 * float(J0)
-    assert float(m["step_scale"]) == min(1.0, 1.25 * scale)
+    assert float(m["step_scale"]) == min(1.0, tuning._tuner.GROW * scale)
     # off: the plain sgd iterates, J ignored
     plain = tuning.Tuner(obj, optax.sgd(lr), 20)
     x1, st, m1 = plain.step(x0, plain.init(x0), batch)
@@ -213,6 +213,27 @@ def test_step_rejection_backtracks_to_the_anchor_and_off_is_plain_optax(short_se
     assert float(m2["loss"]) > 1.02 * float(J0) and not bool(m2["rejected"])
     for k in x0:
         assert_allclose(x2[k], x1[k] - lr * g1[k], rtol=1e-13, atol=1e-15)
+
+
+def test_warmup_raises_the_learning_rate_linearly_then_decays():
+    """adam under a constant gradient steps exactly its learning rate (m̂/√v̂ = 1, up to ε = 1e-8;
+    the schedule in float32):
+    lr (k + 1)/(W + 1) for k ≤ W, then the cosine decay to lr × final_fraction at the last step;
+    W = 0 is the plain cosine decay."""
+    import optax
+
+    lr, W, K = 0.3, 5, 40
+    for warm in (W, 0):
+        opt = tuning.default_optimizer(lr, 1e9, K, 0.01, warmup_steps=warm)
+        x, g = {"a": jnp.asarray(1.0)}, {"a": jnp.asarray(0.5)}
+        state, steps = opt.init(x), []
+        for _ in range(K):
+            u, state = opt.update(g, state, x)
+            steps.append(-float(u["a"]))
+        decay = optax.cosine_decay_schedule(lr, K - warm, alpha=0.01)
+        want = [lr * (k + 1) / (W + 1) for k in range(W)] if warm else []
+        want += [float(decay(k)) for k in range(K - len(want))]
+        assert_allclose(steps, want, rtol=1e-6, atol=0)  # optax evaluates the schedule in float32
 
 
 @pytest.fixture(scope="module")

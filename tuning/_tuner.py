@@ -9,14 +9,19 @@ step): φ_k = φ0 (φ1/φ0)^{k/(K−1)}; φ0 = φ1 = 0 trains on the exact law.
 
 Step rejection (backtracking, ``rejection`` = ρ < ∞): an iterate whose J exceeds (1 + ρ) J of
 the anchor, the last accepted iterate, is rejected, and the next update starts again from the
-anchor (its gradient and optax state) with the step size halved; each accepted iterate regrows it
-by 1.25, up to the optimiser's own (the optax state, and so its learning-rate schedule, advances
-with the accepted iterates only). It keeps the tuner off the cliffs of the sampled law, where one
-step of every gain at once makes the loop chatter and J jump 2–20-fold: adam, which scales its
-steps by the root mean square of the past gradients, otherwise carries such a gradient for the
-rest of the run (the UR5 problem, seed 1, 60 steps: J 0.74 without at learning rate 0.1, 0.57 with
-at 0.15; at 0.1, the best J of 20 steps 0.88 without, of 30 steps 0.67 with). J must be
-comparable between steps: the same batch every step and a fixed φ.
+anchor (its gradient and optax state) with the step size halved; each accepted iterate doubles
+it, up to the optimiser's own (a trust region's radius rule; the optax state, and so its
+learning-rate schedule, advances with the accepted iterates only). It keeps the tuner off the
+cliffs of the sampled law, where one step of every gain at once makes the loop chatter and J jump
+2–20-fold (the chattering penalty's cliffs: the tracking term still falls at a rejected iterate):
+adam, which scales its steps by the root mean square of the past gradients, otherwise carries
+such a gradient for the rest of the run (the UR5 problem, seed 1, 60 steps: J 0.74 without at
+learning rate 0.1, 0.57 with at 0.15; at 0.1, the best J of 20 steps 0.88 without, of 30 steps
+0.67 with). J must be comparable between steps: the same batch every step and a fixed φ.
+Doubling rather than ×1.25, with the learning rate warmed up over 5 steps
+(`TuneConfig.warmup_steps`), reached a lower J after 10 and 60 steps on the UR5 problem (B = 32,
+β_S = 1, seeds 1 and 2, best J after 10 / 20 / 60 steps: 0.698 / 0.630 / 0.573 and
+0.785 / 0.700 / 0.596, against 0.791 / 0.624 / 0.592 and 0.833 / 0.718 / 0.618).
 """
 
 from typing import NamedTuple
@@ -49,15 +54,19 @@ class Anchor(NamedTuple):
 
 
 #: Step-size factors after a rejected step (×) and after an accepted one (×, up to 1).
-SHRINK, GROW = 0.5, 1.25
+SHRINK, GROW = 0.5, 2.0
 
 
 def default_optimizer(learning_rate: float = 0.2, max_norm: float = 1.0, decay_steps: int | None = None,
-                      final_fraction: float = 0.01) -> optax.GradientTransformation:
+                      final_fraction: float = 0.01, warmup_steps: int = 0) -> optax.GradientTransformation:
     """clip_by_global_norm(max_norm) followed by adam, at ``learning_rate`` or, given ``decay_steps``,
-    on a cosine decay from it to ``final_fraction`` of it over that many steps."""
+    on a cosine decay from it to ``final_fraction`` of it over that many steps, after a linear
+    warm-up from ``learning_rate / (warmup_steps + 1)`` over the first ``warmup_steps``."""
     if decay_steps is not None:
-        learning_rate = optax.cosine_decay_schedule(learning_rate, decay_steps, alpha=final_fraction)
+        learning_rate = optax.warmup_cosine_decay_schedule(
+            learning_rate / (warmup_steps + 1), learning_rate, warmup_steps, decay_steps, learning_rate * final_fraction)
+    elif warmup_steps:
+        learning_rate = optax.linear_schedule(learning_rate / (warmup_steps + 1), learning_rate, warmup_steps)
     return optax.chain(optax.clip_by_global_norm(max_norm), optax.adam(learning_rate))
 
 

@@ -46,6 +46,9 @@ def add_parser(sub):
     p.add_argument("--lr", type=positive, default=d.learning_rate,
                    help=f"adam learning rate at step 0, cosine-decayed to {d.lr_final_fraction:g} of it at the last "
                    f"step (default {d.learning_rate:g})")
+    p.add_argument("--warmup-steps", type=natural, default=d.warmup_steps, metavar="K",
+                   help="raise the learning rate linearly from --lr / (K + 1) to --lr over the first K steps "
+                   f"(default {d.warmup_steps})")
     p.add_argument("--step-rejection", type=nonnegative_or_inf, default=d.step_rejection, metavar="RHO",
                    help="undo a step whose J exceeds (1 + RHO) times the last accepted one's, and halve the step "
                    f"size; inf: off; only with the same batch every step and the exact law (default {d.step_rejection:g})")
@@ -71,6 +74,9 @@ def add_parser(sub):
     p.add_argument("--energy-budget", type=positive, default=d.weights.energy_budget, metavar="BETA",
                    help="training: control-energy budget as a ratio to the starting gains' "
                    f"(default {d.weights.energy_budget:g})")
+    p.add_argument("--saturation-budget", type=positive, default=d.weights.saturation_budget, metavar="BETA",
+                   help="training: time saturated (under a torque limit) as a ratio to the starting gains' "
+                   f"(default {d.weights.saturation_budget:g})")
     p.add_argument("--no-eval", action="store_true", help="train only: no baseline, no held-out evaluation")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -98,12 +104,12 @@ def run(args):
         gains=names(args.gains), per_joint=names(args.per_joint), objective=args.objective,
         cvar_alpha=args.cvar_alpha,
         links=problem.n if problem else args.links, steps=args.steps, batch=args.batch, pool=args.pool,
-        seed=args.seed, learning_rate=args.lr, step_rejection=args.step_rejection,
+        seed=args.seed, learning_rate=args.lr, warmup_steps=args.warmup_steps, step_rejection=args.step_rejection,
         phi0=args.phi0, phi1=args.phi1, train_t1=args.train_t_final, train_dt=args.train_dt,
         heldout_batch=args.heldout_batch, heldout_t1=pick(args.heldout_t_final, "t_final", d.heldout_t1),
         heldout_dt=pick(args.heldout_dt, "dt", d.heldout_dt), problem=problem.to_dict() if problem else None,
         checkpoint_every=args.checkpoint_every, grad_floor=args.grad_floor,
-        weights=TuneConfig().weights._replace(energy_budget=args.energy_budget),
+        weights=d.weights._replace(energy_budget=args.energy_budget, saturation_budget=args.saturation_budget),
     )
     res = tune(cfg, args.out, resume=args.resume, progress=not args.quiet, evaluate=not args.no_eval,
                force=args.force, **baselines)
