@@ -234,6 +234,11 @@ def test_warmup_raises_the_learning_rate_linearly_then_decays():
         want = [lr * (k + 1) / (W + 1) for k in range(W)] if warm else []
         want += [float(decay(k)) for k in range(K - len(want))]
         assert_allclose(steps, want, rtol=1e-6, atol=0)  # optax evaluates the schedule in float32
+    short = tuning.default_optimizer(lr, 1e9, 3, 0.01, warmup_steps=W)  # the warm-up clipped to K − 1 = 2 steps
+    state = short.init(x)
+    for k in range(3):
+        u, state = short.update(g, state, x)
+        assert_allclose(-float(u["a"]), lr * (k + 1) / 3, rtol=1e-6, atol=0)
 
 
 @pytest.fixture(scope="module")

@@ -61,8 +61,10 @@ def default_optimizer(learning_rate: float = 0.2, max_norm: float = 1.0, decay_s
                       final_fraction: float = 0.01, warmup_steps: int = 0) -> optax.GradientTransformation:
     """clip_by_global_norm(max_norm) followed by adam, at ``learning_rate`` or, given ``decay_steps``,
     on a cosine decay from it to ``final_fraction`` of it over that many steps, after a linear
-    warm-up from ``learning_rate / (warmup_steps + 1)`` over the first ``warmup_steps``."""
+    warm-up from ``learning_rate / (warmup_steps + 1)`` over the first ``warmup_steps`` (at most
+    ``decay_steps`` − 1: a short run warms up for all but its last step)."""
     if decay_steps is not None:
+        warmup_steps = min(warmup_steps, decay_steps - 1)
         learning_rate = optax.warmup_cosine_decay_schedule(
             learning_rate / (warmup_steps + 1), learning_rate, warmup_steps, decay_steps, learning_rate * final_fraction)
     elif warmup_steps:

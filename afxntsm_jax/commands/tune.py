@@ -47,7 +47,8 @@ def add_parser(sub):
                    help=f"adam learning rate at step 0, cosine-decayed to {d.lr_final_fraction:g} of it at the last "
                    f"step (default {d.learning_rate:g})")
     p.add_argument("--warmup-steps", type=natural, default=d.warmup_steps, metavar="K",
-                   help="raise the learning rate linearly from --lr / (K + 1) to --lr over the first K steps "
+                   help="raise the learning rate linearly from --lr / (K + 1) to --lr over the first K steps (at most "
+                   "--steps - 1) "
                    f"(default {d.warmup_steps})")
     p.add_argument("--step-rejection", type=nonnegative_or_inf, default=d.step_rejection, metavar="RHO",
                    help="undo a step whose J exceeds (1 + RHO) times the last accepted one's, and halve the step "
