@@ -33,11 +33,9 @@ from ._presets import gain_names, gains, make_controller
 from ._scenarios import ScenarioConfig, sample_inputs, scenario_systems
 from ._simulate import OK, STATUS, SimOptions
 
-#: Summary metric name → scalar per trajectory from `Metrics` (leading axis B).
-#: Per-joint quantities are reduced by the maximum over joints.
-SUMMARY_METRICS = {
-    "rms_e1": lambda m: m.rms[:, 0],
-    "rms_e2": lambda m: m.rms[:, 1],
+#: Summary metrics besides the per-joint RMS (`summary_metrics`): name → scalar per trajectory from
+#: `Metrics` (leading axis B), per-joint quantities reduced by the maximum over joints.
+_REDUCED = {
     "post_fault_peak": lambda m: np.max(m.post_fault_peak, axis=1),
     "settling_time": lambda m: m.settling_time,
     "max_abs_u": lambda m: np.max(m.max_abs_u, axis=1),
@@ -45,9 +43,22 @@ SUMMARY_METRICS = {
     "chattering": lambda m: np.max(m.chattering, axis=1),
     "saturated_fraction": lambda m: np.max(m.saturated_fraction, axis=1),
 }
-#: Units of `SUMMARY_METRICS`, for figures.
-UNITS = {"rms_e1": "rad", "rms_e2": "rad", "post_fault_peak": "rad", "settling_time": "s",
-         "max_abs_u": "N·m", "energy": "N²·m²·s", "chattering": "N·m/s", "saturated_fraction": "of T"}
+#: Units of the summary metrics, for figures (rms_e<j>: rad).
+UNITS = {"post_fault_peak": "rad", "settling_time": "s", "max_abs_u": "N·m", "energy": "N²·m²·s",
+         "chattering": "N·m/s", "saturated_fraction": "of T"}
+
+
+def summary_metrics(n: int) -> dict:
+    """Summary metric name → scalar per trajectory of an n-joint arm: the RMS of e_j for every joint
+    (rms_e1 … rms_en), then `_REDUCED`."""
+    rms = {f"rms_e{j + 1}": (lambda m, j=j: m.rms[:, j]) for j in range(n)}
+    return {**rms, **_REDUCED}
+
+
+def _unit(metric: str) -> str:
+    return "rad" if metric.startswith("rms_e") else UNITS[metric]
+
+
 _FORMAT = 4
 #: Files a run writes at the top of its output folder.
 OUTPUT_FILES = ("results.npz", "results.parquet", "summary.json", "cdf.png", "hist.png")
@@ -86,7 +97,7 @@ def summarize(metrics: Metrics, status) -> dict:
     return dict(
         n=int(status.size), n_ok=int(ok.sum()), n_failed=int((~ok).sum()),
         status_counts={name: int((status == i).sum()) for i, name in enumerate(STATUS)},
-        metrics={k: stats(f(metrics)[ok]) for k, f in SUMMARY_METRICS.items()},
+        metrics={k: stats(f(metrics)[ok]) for k, f in summary_metrics(np.shape(metrics.rms)[-1]).items()},
     )
 
 
@@ -316,7 +327,7 @@ def save_results(result: MonteCarloResult, out, run_id=None):
 
 
 def plot_distributions(result: MonteCarloResult, out) -> list:
-    """Writes ``out/cdf.png`` (empirical CDFs) and ``out/hist.png`` (histograms) of `SUMMARY_METRICS`
+    """Writes ``out/cdf.png`` (empirical CDFs) and ``out/hist.png`` (histograms) of `summary_metrics`
     over the ok runs, one curve per controller; returns the paths.
 
     Runs without a finite value (never settled, no fault within T) are left
@@ -327,14 +338,18 @@ def plot_distributions(result: MonteCarloResult, out) -> list:
     plt = pyplot()
     names = result.controllers
     vals = {}
+    metrics = summary_metrics(np.shape(result.metrics[names[0]].rms)[-1])
     for name in names:
         ok = result.status[name] == OK
-        vals[name] = {k: np.asarray(f(result.metrics[name]), float)[ok] for k, f in SUMMARY_METRICS.items()}
+        vals[name] = {k: np.asarray(f(result.metrics[name]), float)[ok] for k, f in metrics.items()}
     n = result.summary["n"]
+    rows = -(-len(metrics) // 4)
     paths = []
     for kind in ("cdf", "hist"):
-        fig, axes = plt.subplots(2, 4, figsize=(18, 7.5))
-        for ax, metric in zip(axes.flat, SUMMARY_METRICS):
+        fig, axes = plt.subplots(rows, 4, figsize=(18, 3.75 * rows), squeeze=False)
+        for ax in axes.flat[len(metrics):]:
+            ax.set_visible(False)
+        for ax, metric in zip(axes.flat, metrics):
             finite = np.concatenate([v[metric][np.isfinite(v[metric])] for v in vals.values()])
             logx = finite.size > 0 and finite.min() > 0 and finite.max() / finite.min() > 30
             for name in names:
@@ -349,7 +364,7 @@ def plot_distributions(result: MonteCarloResult, out) -> list:
                     ax.hist(x, bins=bins, histtype="step", lw=1.4, label=label)
             if logx:
                 ax.set_xscale("log")
-            ax.set_xlabel(f"{metric} ({UNITS[metric]})")
+            ax.set_xlabel(f"{metric} ({_unit(metric)})")
             ax.set_ylabel("fraction of runs ≤ x" if kind == "cdf" else "runs per bin")
             ax.set_title(metric)
             ax.grid(alpha=0.3)

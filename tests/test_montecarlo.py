@@ -432,10 +432,12 @@ def test_cli_three_links(tmp, capsys):
     out = tmp / "links3"
     rc = cli.main(["montecarlo", "--links", "3", "--n", "4", "--seed", "1", "--t-final", "0.2", "--dt", "2e-3",
                    "--sample", "mass_ratio={dist = 'uniform', low = 1.0, high = 1.5}", "--out", str(out),
-                   "--no-figures", "--no-progress", "--json"])
+                   "--no-progress", "--json"])
     assert rc == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["links"] == 3 and summary["n_ok"] == 4
+    assert [k for k in summary["metrics"] if k.startswith("rms_e")] == ["rms_e1", "rms_e2", "rms_e3"]
+    assert (out / "cdf.png").is_file() and (out / "hist.png").is_file()  # 9 panels: a third row
     assert json.loads((out / "manifest.json").read_text())["identity"]["links"] == 3
     with np.load(out / "results.npz") as z:
         for k in ("input.q0", "input.dq0", "input.mass_ratio", "input.disturbance", "afxntsm.rms",
@@ -443,6 +445,7 @@ def test_cli_three_links(tmp, capsys):
             assert z[k].shape == (4, 3), k
         assert_allclose(z["input.q0"], np.broadcast_to(afx.nlink_q0(3), (4, 3)), rtol=0, atol=0)
         ratio = z["input.mass_ratio"]
+        assert_allclose(summary["metrics"]["rms_e3"]["mean"], z["afxntsm.rms"][:, 2].mean(), rtol=1e-14, atol=0)
     assert np.all((ratio >= 1.0) & (ratio <= 1.5)) and np.unique(ratio).size == 12
     config = ScenarioConfig.from_dict({"mass_ratio": {"dist": "uniform", "low": 1.0, "high": 1.5}}, 3)
     system, q0, _ = scenario_systems(sample_inputs(config, 4, 1), "afxntsm")
