@@ -203,6 +203,7 @@ CASES = [
     ("tune-steps-zero", [*TUNE, "--steps", "0", "--out", "o"], 2, ["--steps", "0"], "o"),
     ("tune-warmup-neg", [*TUNE, "--warmup-steps", "-1", "--out", "o"], 2, ["--warmup-steps", "-1"], "o"),
     ("tune-sat-budget-zero", [*TUNE, "--saturation-budget", "0", "--out", "o"], 2, ["--saturation-budget", "0"], "o"),
+    ("tune-sat-z-neg", [*TUNE, "--saturation-z", "-1", "--out", "o"], 2, ["--saturation-z", "-1"], "o"),
     ("tune-pool-small", [*TUNE, "--batch", "4", "--pool", "2", "--out", "o"], 2, ["pool", "2"], "o"),
     ("tune-gains-unknown", [*TUNE, "--gains", "eta3", "--out", "o"], 2, ["eta3"], "o"),
     ("tune-baseline-unknown", [*TUNE, "--baselines", "cmaes,pso", "--out", "o"], 2, ["--baselines", "pso"], "o"),

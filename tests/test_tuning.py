@@ -325,6 +325,31 @@ def test_every_objective_is_one_at_the_start_and_penalises_overshoot(limited_set
     assert_allclose(loss, expected, rtol=1e-12, atol=0)
 
 
+def test_saturation_margin_is_z_standard_errors_of_the_paired_difference():
+    """With z_S > 0 the saturation excess gains z_S · sd_b(σ_b − σ_b⁰) / √B (to 1e-12 against NumPy);
+    where every member saturates as long as its reference (zero variance) the value is the z_S = 0
+    one and the gradient finite; elsewhere the gradient matches central differences (rtol 1e-6)."""
+    from tuning._objective import _aggregate
+
+    rng = np.random.default_rng(3)
+    ref = jnp.asarray(rng.uniform(0.5, 1.5, (6, 5)))
+    raw = ref.at[:, 4].add(jnp.asarray(rng.uniform(-0.01, 0.03, 6)) * ref[:, 4])
+    status = jnp.zeros(6, int)
+    w = tuning.Weights(saturation_z=2.0, saturation_budget=1.0)
+    J = lambda r, w=w: _aggregate(r, status, ref, w)[0]  # noqa: E731
+    d = np.asarray(raw[:, 4] - ref[:, 4])
+    margin = 2.0 * np.std(d, ddof=1) / np.sqrt(6)
+    assert_allclose(J(raw) - J(raw, w._replace(saturation_z=0.0)), w.saturation * margin, rtol=1e-12, atol=0)
+    g = jax.grad(J)(ref)  # σ = σ⁰: zero variance, on the kink of max(·, 0)
+    assert np.all(np.isfinite(np.asarray(g)))
+    assert_allclose(J(ref), J(ref, w._replace(saturation_z=0.0)), rtol=0, atol=0)
+    g = np.asarray(jax.grad(J)(raw))[:, 4]
+    h = 1e-7
+    for b in range(6):
+        fd = (float(J(raw.at[b, 4].add(h))) - float(J(raw.at[b, 4].add(-h)))) / (2 * h)
+        assert_allclose(g[b], fd, rtol=1e-6, atol=0, err_msg=f"member {b}")
+
+
 def test_peak_objective_needs_the_fault_inside_the_horizon():
     system = afx.paper_system(2)
     g0 = afx.gains(system.controller)

@@ -4,8 +4,8 @@ For gains g(x) (`GainSpace`) and a batch of B scenarios (initial states, fault t
 sampled closed loop), with c_b a member's tracking cost and a superscript 0 its value at the
 starting gains (`calibrate` stores them in the batch as ``ref``):
 
-    J(x) = T(c) + Σ_{k ∈ E, U, C} w_k max(X_k / β_k − 1, 0)² + w_S max(S − β_S S⁰, 0),
-    X_k  = Σ_b m_{k,b} / Σ_b m_{k,b}⁰,   S = (1/B) Σ_b σ_b,
+    J(x) = T(c) + Σ_{k ∈ E, U, C} w_k max(X_k / β_k − 1, 0)² + w_S max(S − β_S S⁰ + z_S SE, 0),
+    X_k  = Σ_b m_{k,b} / Σ_b m_{k,b}⁰,   S = (1/B) Σ_b σ_b,   SE = sd_b(σ_b − σ_b⁰) / √B,
 
 with failed members (status ≠ ok) replaced by their reference in every X_k and S. The tracking
 term T is chosen by ``objective``:
@@ -30,7 +30,11 @@ the starting gains *on the same scenarios* (low variance from one minibatch to t
 J = 1 at the start and the budgets β_k (default 1) say "no more energy / peak torque /
 chattering than the starting gains"; above its budget a penalty grows quadratically, so the
 gains cannot grow without bound. The saturation penalty is exact (linear): no more time
-saturated than β_S × the starting gains'.
+saturated than β_S × the starting gains', less z_S standard errors SE of the paired difference
+S − S⁰ (a one-sided upper confidence bound: the time saturated is a few samples per scenario, so
+the mean of B scenarios carries a sampling error of the order of the margin itself, and gains that
+merely ride S = β_S S⁰ on the training batch saturate more than the start on unseen scenarios
+about as often as not).
 
 A member whose rollout fails (RK4 unstable at large gains) costs the constant w_fail and
 contributes *no* gradient: `Objective.value_and_grad` forms the gradient member by member and
@@ -51,6 +55,7 @@ import numpy as np
 
 import afxntsm_jax as afx
 from afxntsm_jax._fast import member_chunk
+from afxntsm_jax._numerics import safe_norm
 from afxntsm_jax._simulate import OK
 
 from ._bijections import GainSpace
@@ -98,7 +103,8 @@ def minibatch(pool: Scenarios, key, size: int) -> Scenarios:
 
 class Weights(NamedTuple):
     """Penalty weights w_E, w_U, w_C, budgets β_E, β_U, β_C (ratios to the starting gains), cost w_fail,
-    and the weight w_S and budget β_S (a ratio to the starting gains) of the time saturated."""
+    and the weight w_S, budget β_S (a ratio to the starting gains) and margin z_S (standard errors)
+    of the time saturated."""
 
     energy: float = 100.0
     peak_torque: float = 100.0
@@ -109,6 +115,7 @@ class Weights(NamedTuple):
     failure: float = 10.0
     saturation: float = 1000.0
     saturation_budget: float = 1.0
+    saturation_z: float = 0.0
 
     def penalty_weights(self):
         return jnp.asarray([self.energy, self.peak_torque, self.chattering])
@@ -168,7 +175,9 @@ def _aggregate(raw, status, ref, weights: Weights, objective: str = "rms", alpha
                 else jnp.sum(cost) / total_ref[0])
     X = jnp.sum(safe[:, 1:4], axis=0) / total_ref[1:4]
     excess = jnp.maximum(X / weights.budgets() - 1, 0)
-    saturated = jnp.mean(safe[:, 4]) - weights.saturation_budget * jnp.mean(ref[:, 4])
+    d = safe[:, 4] - ref[:, 4]  # paired with the start, scenario by scenario
+    se = safe_norm(d - jnp.mean(d), axis=0) / np.sqrt(max(d.shape[0] - 1, 1) * d.shape[0])
+    saturated = jnp.mean(safe[:, 4]) - weights.saturation_budget * jnp.mean(ref[:, 4]) + weights.saturation_z * se
     loss = tracking + jnp.sum(weights.penalty_weights() * excess**2) + weights.saturation * jnp.maximum(saturated, 0)
     tracking_ok = jnp.sum(okf * safe[:, 0]) / jnp.maximum(jnp.sum(okf * ref[:, 0]), jnp.finfo(raw.dtype).tiny)
     aux = dict(terms=jnp.concatenate([tracking_ok[None], X, saturated[None]]), fail_fraction=1 - jnp.mean(okf))

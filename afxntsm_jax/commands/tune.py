@@ -78,6 +78,9 @@ def add_parser(sub):
     p.add_argument("--saturation-budget", type=positive, default=d.weights.saturation_budget, metavar="BETA",
                    help="training: time saturated (under a torque limit) as a ratio to the starting gains' "
                    f"(default {d.weights.saturation_budget:g})")
+    p.add_argument("--saturation-z", type=nonnegative, default=d.weights.saturation_z, metavar="Z",
+                   help="training: margin on the time saturated, in standard errors of its mean paired difference "
+                   f"from the starting gains' over the training batch (default {d.weights.saturation_z:g}; 0: none)")
     p.add_argument("--no-eval", action="store_true", help="train only: no baseline, no held-out evaluation")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -110,7 +113,8 @@ def run(args):
         heldout_batch=args.heldout_batch, heldout_t1=pick(args.heldout_t_final, "t_final", d.heldout_t1),
         heldout_dt=pick(args.heldout_dt, "dt", d.heldout_dt), problem=problem.to_dict() if problem else None,
         checkpoint_every=args.checkpoint_every, grad_floor=args.grad_floor,
-        weights=d.weights._replace(energy_budget=args.energy_budget, saturation_budget=args.saturation_budget),
+        weights=d.weights._replace(energy_budget=args.energy_budget, saturation_budget=args.saturation_budget,
+                                   saturation_z=args.saturation_z),
     )
     res = tune(cfg, args.out, resume=args.resume, progress=not args.quiet, evaluate=not args.no_eval,
                force=args.force, **baselines)
