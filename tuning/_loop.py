@@ -92,7 +92,7 @@ class TuneConfig:
     t_f_max: float = 3.0
     checkpoint_every: int = 10
     weights: Weights = Weights(energy=10.0, chattering=30.0, energy_budget=0.97, saturation_budget=0.9,
-                                      saturation_z=2.0)
+                               saturation_z=2.0)
     outlier_factor: float = 10.0
     grad_floor: float = 1e-3
     divergence_bound: float = 1e3
