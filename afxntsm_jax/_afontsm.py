@@ -15,6 +15,7 @@ D^{α−1}, D^{α} are the band-limited diffusive filters of `FractionalOperator
 carried in the controller state next to Ξ̂.
 """
 
+import dataclasses
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -76,13 +77,31 @@ class AFONTSM(AbstractController):
         la = safe_log_abs(e)
         w = abs_pow(e, self.beta, la) * jnp.sign(e)  # sig^β(e)
         dw = self.beta * abs_pow(e, self.beta - 1, la) * de  # d/dt sig^β(e), 0 at e = 0 (as Π, eq. 18)
-        op = self.operator
-        s = de + self.k1 * op.integral(z.x, w)
+        integral, derivative, dx = self.operator.outputs(z.x, w, dw, self.filter_weights())
+        s = de + self.k1 * integral
         K = _bound(z.xi_hat, q, dq)
-        v = self.k1 * op.derivative(z.x, w, dw) + self.k_s * s + K * sign(s, self.phi)
+        v = self.k1 * derivative + self.k_s * s + K * sign(s, self.phi)
         u = computed_torque(nominal, q, dq, ddqd - v)
         dxi = adaptation_rates(s, q, dq, (self.lambda1, self.lambda2, self.lambda3))  # eq. 32
-        return ControlOutput(u, AFONTSMState(dxi, op.state_derivative(z.x, w)), s)
+        return ControlOutput(u, AFONTSMState(dxi, dx), s)
 
     def xi_hat(self, z):
         return z.xi_hat
+
+    def filter_weights(self):
+        """(C, d) of the fractional filter (`FractionalOperator.weights`), functions of α alone."""
+        return self.operator.weights()
+
+    def prepared(self):
+        return _PreparedAFONTSM(**{f.name: getattr(self, f.name) for f in dataclasses.fields(self)},
+                                weights=self.filter_weights())
+
+
+class _PreparedAFONTSM(AFONTSM):
+    """AFONTSM with its filter weights computed once per rollout (`AbstractController.prepared`):
+    23 exponentials of α per right-hand side otherwise (with α per member, a third of the step)."""
+
+    weights: tuple = None
+
+    def filter_weights(self):
+        return self.weights

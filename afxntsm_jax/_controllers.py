@@ -43,6 +43,11 @@ class AbstractController(eqx.Module):
         """Current bound estimates (Ξ̂1, Ξ̂2, Ξ̂3), or the fixed Ξ, or zeros."""
         return jnp.zeros(3)
 
+    def prepared(self):
+        """The same law with what depends on the gains alone computed once: `rollout` calls it
+        before the time loop, so that it is not recomputed at every right-hand side (default: self)."""
+        return self
+
     def xi_bound(self):
         """The (Ξ1, Ξ2, Ξ3) against which Assumption 1 (eq. 9) is checked."""
         return jnp.asarray(DEFAULT_XI)

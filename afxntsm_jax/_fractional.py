@@ -113,5 +113,10 @@ class FractionalOperator(eqx.Module):
 
     def derivative(self, x, w, dw):
         """D^{α} w ≈ C (A x + B w) + d ẇ = d/dt of `integral`, shape of ``w``; ``dw`` = ẇ."""
-        C, d = self.weights()
-        return self.state_derivative(x, w) @ C + d * dw
+        return self.outputs(x, w, dw)[1]
+
+    def outputs(self, x, w, dw, weights=None):
+        """(D^{α−1} w, D^{α} w, ẋ), with the weights (C, d) given or computed (`weights`)."""
+        C, d = self.weights() if weights is None else weights
+        dx = self.state_derivative(x, w)
+        return x @ C + d * w, dx @ C + d * dw, dx

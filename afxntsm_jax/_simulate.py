@@ -195,6 +195,7 @@ def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, den
     it never produces NaN.
     """
     system, q0, dq0 = prepare(system, q0, dq0)
+    system = eqx.tree_at(lambda s: s.controller, system, system.controller.prepared())
     dtype = q0.dtype
     N, dt, se, dt_out = opts.n_outputs, opts.dt, opts.save_every, opts.dt_out
     y0 = system.initial_state(q0, dq0)

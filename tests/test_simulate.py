@@ -144,12 +144,30 @@ def test_batch_equals_loop(batch_inputs):
     assert np.all(res.status == 0)
 
 
-def test_scalarised_program_equals_array_program(batch_inputs):
+def _widest_in_time_loop(jaxpr, inside=False):
+    """The largest value (entries) computed inside the rollout's `lax.scan`, at any depth."""
+    widest = 0
+    for e in jaxpr.eqns:
+        loop = inside or e.primitive.name == "scan"
+        if inside:
+            widest = max([widest] + [int(np.prod(v.aval.shape)) for v in e.outvars if hasattr(v.aval, "shape")])
+        for p in e.params.values():
+            sub = getattr(p, "jaxpr", p)
+            if hasattr(sub, "eqns"):
+                widest = max(widest, _widest_in_time_loop(sub, loop))
+    return widest
+
+
+@pytest.mark.parametrize("controller, names", [("afxntsm", ("theta1", "gamma1")), ("afontsm", ("k1", "k_s"))])
+def test_scalarised_program_equals_array_program(batch_inputs, controller, names):
     """The scalarised step (simulate_batch's default from SCALARIZE_MIN_BATCH members per device)
     against the array program: metrics equal to rounding (1e-10 relative; the chattering 1e-6, as
     a rounding difference can flip sign(s) for a step), and so is the gradient of the mean RMS with
-    respect to θ1 and γ1 (1e-9; reverse mode through both programs)."""
+    respect to two gains at (6, 50) (1e-9; reverse mode through both programs). AFONTSM: its 46
+    fractional states scalarised too, its filter weights computed once per rollout."""
     sysB, q0s, dq0s = batch_inputs
+    ctrl = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (5, *jnp.shape(x))), afx.make_controller(controller))
+    sysB = eqx.tree_at(lambda s: s.controller, sysB, ctrl)
     opts = afx.SimOptions(t1=0.5)
     runs = [afx.simulate_batch(sysB, q0s, dq0s, dataclasses.replace(opts, scalarize=s), system_axis=0)
             for s in (False, True)]
@@ -157,9 +175,13 @@ def test_scalarised_program_equals_array_program(batch_inputs):
     for name, a, b in zip(afx.Metrics._fields, runs[0].metrics, runs[1].metrics):
         rtol = 1e-6 if name == "chattering" else 1e-10
         assert_allclose(b, a, rtol=rtol, atol=1e-15, err_msg=name)
+    one = jax.tree_util.tree_map(lambda x: x[0], sysB)  # the scalarised time loop holds no vectors
+    widest = {s: _widest_in_time_loop(jax.make_jaxpr(lambda q, s=s: afx.rollout(one, q, dq0s[0], dataclasses.replace(
+        opts, scalarize=s))[0])(q0s[0]).jaxpr) for s in (False, True)}
+    assert widest[False] > 1 and widest[True] == 1
 
     def mean_rms(gains, scal):
-        s = eqx.tree_at(lambda s: (s.controller.theta1, s.controller.gamma1), sysB,
+        s = eqx.tree_at(lambda s: tuple(getattr(s.controller, k) for k in names), sysB,
                         tuple(jnp.broadcast_to(g, (5,)) for g in gains))
         o = dataclasses.replace(opts, scalarize=scal)
         m, _, _ = jax.vmap(lambda s, q, dq: afx.rollout(s, q, dq, o))(s, q0s, dq0s)

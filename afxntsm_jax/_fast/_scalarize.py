@@ -334,7 +334,8 @@ def scalarize(f, max_ops: int = 12_000, otherwise=None):
     a function with the same results) is used instead: the unrolled program would cost more in
     compile time than it saves.
     (The RK4 step of the two-link FxNTSM/AFxNTSM loop with its metrics is ≈ 7 800
-    operations; AFONTSM's, with 46 fractional states, ≈ 14 000; three links ≈ 27 000.)
+    operations; AFONTSM's, with 46 fractional states and its filter weights computed once per
+    rollout (`AbstractController.prepared`), ≈ 6 300; three links ≈ 27 000.)
     Custom derivative rules inside ``f`` are inlined (their primal is
     differentiated), so ``f`` should be differentiable by construction.
     """
