@@ -99,9 +99,12 @@ class AFONTSM(AbstractController):
 
 class _PreparedAFONTSM(AFONTSM):
     """AFONTSM with its filter weights computed once per rollout (`AbstractController.prepared`):
-    23 exponentials of α per right-hand side otherwise (with α per member, a third of the step)."""
+    23 exponentials of α per right-hand side otherwise, half the scalarised RK4 step's operations."""
 
     weights: tuple = None
 
     def filter_weights(self):
         return self.weights
+
+    def prepared(self):
+        return self
