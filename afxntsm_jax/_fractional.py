@@ -39,6 +39,7 @@ for dt ≤ 1e-3 s (raise omega_max only with a smaller dt).
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 
 from ._checks import array_field, check
 
@@ -77,9 +78,10 @@ class FractionalOperator(eqx.Module):
         check("n_modes", self.n_modes, lambda v: v >= 2, "n_modes >= 2")
 
     def poles(self):
-        """ω = (0, ω_1 … ω_N), rad/s: geometric on [ω_min, ω_max], shape (N + 1,)."""
-        u = jnp.linspace(jnp.log(self.omega_min), jnp.log(self.omega_max), self.n_modes)
-        return jnp.concatenate([jnp.zeros(1), jnp.exp(u)])
+        """ω = (0, ω_1 … ω_N), rad/s: geometric on [ω_min, ω_max], shape (N + 1,). A NumPy constant
+        (the band is static), so no traced program evaluates these exponentials."""
+        u = np.linspace(np.log(self.omega_min), np.log(self.omega_max), self.n_modes)
+        return np.concatenate([np.zeros(1), np.exp(u)])
 
     def weights(self):
         """(C, d): output weights of the N + 1 modes and the feedthrough (module docstring).
@@ -104,7 +106,7 @@ class FractionalOperator(eqx.Module):
 
     def state_derivative(self, x, w):
         """ẋ = A x + B w: ẋ_j = w − ω_j x_j. ``x`` (..., N + 1), ``w`` (...)."""
-        return w[..., None] - self.poles() * x
+        return w[..., None] - jnp.asarray(self.poles(), jnp.result_type(x)) * x
 
     def integral(self, x, w):
         """D^{α−1} w ≈ C x + d w, shape of ``w``."""

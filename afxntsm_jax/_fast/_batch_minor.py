@@ -25,18 +25,8 @@ import numpy as np
 from jax import lax
 from jax.extend import core
 
+from . import _primitives as P
 from ._elementary import SUBSTITUTE
-from ._scalarize import _ELEMENTWISE
-
-#: Primitives whose parameters name axes of the unbatched operands (all operands batched).
-_SAME_PARAMS = {
-    "reduce_sum", "reduce_max", "reduce_min", "reduce_prod", "reduce_and", "reduce_or", "reduce_xor",
-    "argmax", "argmin", "cumsum", "cumprod", "cummax", "cummin", "cumlogsumexp", "rev", "concatenate",
-    "unstack", "stack", "squeeze", "split", "sort",
-}
-_IDENTITY = {"device_put", "optimization_barrier", "sharding_constraint"}
-_INLINE = {"jit", "pjit", "closed_call", "core_call"}
-
 
 class _Batched:
     """Marks an array whose last axis is the batch."""
@@ -77,7 +67,7 @@ def _elementwise(eqn, ins, B):
     if not any(map(_is_b, ins)):
         return None
     shape = eqn.outvars[0].aval.shape
-    sub = SUBSTITUTE.get(eqn.primitive.name)
+    sub = SUBSTITUTE.get(eqn.primitive)
     if sub is not None and not eqn.params.get("accuracy"):
         return [_Batched(sub(_to_batched(ins[0], shape, B)))]
     return [_Batched(_bind(eqn, [_to_batched(v, shape, B) for v in ins]))]
@@ -170,9 +160,9 @@ def _dynamic_update_slice(eqn, ins, B):
 
 
 _RULES = {
-    "broadcast_in_dim": _broadcast_in_dim, "reshape": _reshape, "transpose": _transpose, "slice": _slice,
-    "pad": _pad, "dot_general": _dot_general, "dynamic_slice": _dynamic_slice,
-    "dynamic_update_slice": _dynamic_update_slice,
+    P.BROADCAST_IN_DIM: _broadcast_in_dim, P.RESHAPE: _reshape, P.TRANSPOSE: _transpose, P.SLICE: _slice,
+    P.PAD: _pad, P.DOT_GENERAL: _dot_general, P.DYNAMIC_SLICE: _dynamic_slice,
+    P.DYNAMIC_UPDATE_SLICE: _dynamic_update_slice,
 }
 
 
@@ -337,9 +327,8 @@ def _custom_vjp_call(eqn, ins, B):
     return _eval(jaxpr, consts, ins[len(ins) - len(jaxpr.invars):], B)
 
 
-_CONTROL = {"scan": _scan, "while": _while, "remat2": _checkpoint, "checkpoint": _checkpoint,
-            "custom_jvp_call": _custom_jvp_call, "custom_vjp_call": _custom_vjp_call,
-            "custom_vjp_call_jaxpr": _custom_vjp_call}
+_CONTROL = {P.SCAN: _scan, P.WHILE: _while, P.CHECKPOINT: _checkpoint, P.CUSTOM_JVP: _custom_jvp_call,
+            P.CUSTOM_VJP: _custom_vjp_call}
 
 
 def _eval(jaxpr, consts, args, B):
@@ -354,16 +343,16 @@ def _eval(jaxpr, consts, args, B):
         env[v] = x
     for eqn in jaxpr.eqns:
         ins = [read(v) for v in eqn.invars]
-        name = eqn.primitive.name
-        if name in _INLINE:
-            inner, inner_consts = _closed(eqn.params["jaxpr"])
+        prim = eqn.primitive
+        if prim in P.CALLS:
+            inner, inner_consts = _closed(eqn.params.get("jaxpr") or eqn.params["call_jaxpr"])
             outs = _eval(inner, inner_consts, ins, B)
-        elif name in _IDENTITY:
+        elif prim in P.IDENTITY:
             outs = ins
         else:
-            rule = (_CONTROL.get(name) or _RULES.get(name)
-                    or (_elementwise if name in _ELEMENTWISE else None)
-                    or (_same_params if name in _SAME_PARAMS else None) or _vmapped)
+            rule = (_CONTROL.get(prim) or _RULES.get(prim)
+                    or (_elementwise if prim in P.ELEMENTWISE else None)
+                    or (_same_params if prim in P.AXIS_NAMING else None) or _vmapped)
             outs = rule(eqn, ins, B)
             if outs is None:  # nothing batched: the primitive as it is
                 outs = _bind(eqn, ins, True)

@@ -170,4 +170,4 @@ def _log_jvp(primals, tangents):
 
 
 #: Element-wise primitives replaced by these implementations in `scalarize` and `batch_minor_vmap`.
-SUBSTITUTE = {"sin": lambda x: sincos(x)[0], "cos": lambda x: sincos(x)[1], "exp": exp, "log": log}
+SUBSTITUTE = {lax.sin_p: lambda x: sincos(x)[0], lax.cos_p: lambda x: sincos(x)[1], lax.exp_p: exp, lax.log_p: log}

@@ -29,24 +29,8 @@ import numpy as np
 from jax import lax
 from jax.extend import core
 
+from . import _primitives as P
 from ._elementary import SUBSTITUTE
-
-#: Element-wise primitives (shared with `_batch_minor`).
-_ELEMENTWISE = {
-    "abs", "add_any", "acos", "acosh", "add", "and", "asin", "asinh", "atan", "atan2", "atanh", "bitcast_convert_type",
-    "cbrt", "ceil", "clamp", "convert_element_type", "copy", "copy_p", "cos", "cosh", "div", "eq", "erf",
-    "erf_inv", "erfc", "exp", "exp2", "expm1", "floor", "ge", "gt", "imag", "integer_pow", "is_finite", "le",
-    "lgamma", "digamma", "log", "log1p", "logistic", "lt", "max", "min", "mul", "name", "ne", "neg", "nextafter",
-    "not", "or", "pow", "population_count", "real", "reduce_precision", "rem", "round", "rsqrt", "select_n",
-    "shift_left", "shift_right_arithmetic", "shift_right_logical", "sign", "sin", "sinh", "sqrt", "square",
-    "stop_gradient", "sub", "tan", "tanh", "xor",
-}
-_REDUCERS = {
-    "reduce_sum": lax.add, "reduce_max": lax.max, "reduce_min": lax.min, "reduce_prod": lax.mul,
-    "reduce_and": lax.bitwise_and, "reduce_or": lax.bitwise_or,
-}
-_IDENTITY = {"device_put", "optimization_barrier", "sharding_constraint"}
-
 
 def _entries(x):
     """An array as an object array of its 0-d entries."""
@@ -70,7 +54,7 @@ def _elementwise(eqn, ins):
     shape = eqn.outvars[0].aval.shape
     ins = [np.broadcast_to(a, shape) for a in ins]
     out = np.empty(shape, dtype=object)
-    sub = SUBSTITUTE.get(eqn.primitive.name) if not eqn.params.get("accuracy") else None
+    sub = SUBSTITUTE.get(eqn.primitive) if not eqn.params.get("accuracy") else None
     for idx in np.ndindex(shape):
         args = [a[idx] for a in ins]
         out[idx] = sub(jnp.asarray(args[0])) if sub else eqn.primitive.bind(*args, **eqn.params)
@@ -133,20 +117,20 @@ def _split(eqn, ins):
 
 
 _STRUCTURAL = {
-    "slice": lambda e, i: i[0][tuple(slice(s, l, st) for s, l, st in zip(
+    P.SLICE: lambda e, i: i[0][tuple(slice(s, l, st) for s, l, st in zip(
         e.params["start_indices"], e.params["limit_indices"], e.params["strides"] or [1] * i[0].ndim))],
-    "squeeze": lambda e, i: i[0].reshape(e.outvars[0].aval.shape),
-    "reshape": lambda e, i: i[0].reshape(e.outvars[0].aval.shape),
-    "broadcast_in_dim": _broadcast_in_dim,
-    "concatenate": lambda e, i: np.concatenate(i, axis=e.params["dimension"]),
-    "stack": lambda e, i: np.stack(i, axis=e.params["axis"]),
-    "transpose": lambda e, i: np.transpose(i[0], e.params["permutation"]),
-    "rev": lambda e, i: np.flip(i[0], axis=tuple(e.params["dimensions"])),
-    "iota": _iota,
-    "split": _split,
-    "unstack": lambda e, i: [np.squeeze(np.take(i[0], [j], e.params["axis"]), e.params["axis"])
+    P.SQUEEZE: lambda e, i: i[0].reshape(e.outvars[0].aval.shape),
+    P.RESHAPE: lambda e, i: i[0].reshape(e.outvars[0].aval.shape),
+    P.BROADCAST_IN_DIM: _broadcast_in_dim,
+    P.CONCATENATE: lambda e, i: np.concatenate(i, axis=e.params["dimension"]),
+    P.STACK: lambda e, i: np.stack(i, axis=e.params["axis"]),
+    P.TRANSPOSE: lambda e, i: np.transpose(i[0], e.params["permutation"]),
+    P.REV: lambda e, i: np.flip(i[0], axis=tuple(e.params["dimensions"])),
+    P.IOTA: _iota,
+    P.SPLIT: _split,
+    P.UNSTACK: lambda e, i: [np.squeeze(np.take(i[0], [j], e.params["axis"]), e.params["axis"])
                              for j in range(i[0].shape[e.params["axis"]])],
-    "dot_general": _dot_general,
+    P.DOT_GENERAL: _dot_general,
 }
 
 
@@ -169,8 +153,8 @@ def _inner_jaxpr(eqn):
     return None
 
 
-_INLINE = {"jit", "pjit", "closed_call", "core_call", "remat", "remat2", "checkpoint", "custom_vjp_call",
-           "custom_vjp_call_jaxpr"}
+#: Calls evaluated inline (a checkpoint and a custom VJP too: the scalarised step is differentiated as is).
+_INLINE = P.CALLS | {P.CHECKPOINT, P.CUSTOM_VJP}
 
 
 def _unflatten(values, shapes):
@@ -259,25 +243,25 @@ def _eval(jaxpr, consts, args):
         env[v] = x
     for eqn in jaxpr.eqns:
         ins = [read(v) for v in eqn.invars]
-        name = eqn.primitive.name
-        inner = _inner_jaxpr(eqn) if name in _INLINE else None
+        prim = eqn.primitive
+        inner = _inner_jaxpr(eqn) if prim in _INLINE else None
         if inner is not None:
             outs = _eval(inner[0], inner[1], ins[len(ins) - len(inner[0].invars):])
-        elif name == "custom_jvp_call":
+        elif prim is P.CUSTOM_JVP:
             outs = _custom_jvp_call(eqn, ins)
-        elif name == "scan":
+        elif prim is P.SCAN:
             outs = _scan(eqn, ins)
-        elif name in _IDENTITY:
+        elif prim in P.IDENTITY:
             outs = ins
-        elif name in _ELEMENTWISE:
+        elif prim in P.ELEMENTWISE:
             outs = _elementwise(eqn, ins)
-        elif name in _REDUCERS:
-            outs = _reduce(_REDUCERS[name])(eqn, ins)
-        elif name in _STRUCTURAL:
-            outs = _STRUCTURAL[name](eqn, ins)
+        elif prim in P.REDUCERS:
+            outs = _reduce(P.REDUCERS[prim])(eqn, ins)
+        elif prim in _STRUCTURAL:
+            outs = _STRUCTURAL[prim](eqn, ins)
         else:
             outs = _fallback(eqn, ins)
-        if not eqn.primitive.multiple_results and name not in _IDENTITY:
+        if not prim.multiple_results and prim not in P.IDENTITY:
             outs = [outs]
         for v, o in zip(eqn.outvars, outs):
             env[v] = o
@@ -288,15 +272,15 @@ def scalar_op_count(jaxpr) -> int:
     """The number of scalar operations `scalarize` would emit for ``jaxpr``."""
     n = 0
     for eqn in jaxpr.eqns:
-        inner = _inner_jaxpr(eqn) if eqn.primitive.name in _INLINE else None
+        inner = _inner_jaxpr(eqn) if eqn.primitive in _INLINE else None
         if inner is not None:
             n += scalar_op_count(inner[0])
             continue
-        if eqn.primitive.name == "scan":  # emitted once, looped
+        if eqn.primitive is P.SCAN:  # emitted once, looped
             n += scalar_op_count(eqn.params["jaxpr"].jaxpr)
             continue
         size = sum(math.prod(v.aval.shape) for v in eqn.outvars if hasattr(v.aval, "shape"))
-        if eqn.primitive.name in _REDUCERS or eqn.primitive.name == "dot_general":
+        if eqn.primitive in P.REDUCERS or eqn.primitive is P.DOT_GENERAL:
             size = max(size, 1) * max(math.prod(v.aval.shape) for v in eqn.invars if hasattr(v.aval, "shape"))
         n += size
     return n
