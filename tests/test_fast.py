@@ -162,15 +162,16 @@ def test_simulate_batch_equals_vmap_of_rollout(case):
 def test_compiler_options_change_speed_not_results(monkeypatch):
     """From `NO_YNN_MIN` members per device simulate_batch compiles without YNNPACK fusions
     (`_fast.compiler_options`); the metrics equal those of the default compilation to 1e-12
-    (3-link planar arm, 64 members, 0.05 s); below it, YNNPACK stays on."""
+    (the 2-DOF arm's array program, whose 2-vector products XLA would hand to YNNPACK; 64 members,
+    0.05 s); below it, YNNPACK stays on."""
     import afxntsm_jax._batch as batch_module
     from afxntsm_jax._fast import NO_YNN_MIN, compiler_options
 
     ynn = "xla_cpu_experimental_ynn_fusion_type"
     assert ynn in compiler_options(NO_YNN_MIN) and ynn not in compiler_options(NO_YNN_MIN - 1)
-    p = afx.Problem.from_dict({"robot": {"model": "planar", "links": 3}})
+    p = afx.paper_problem("paper2")
     system, q0, dq0 = _batch(p, NO_YNN_MIN)
-    opts = p.options(t1=0.05)
+    opts = dataclasses.replace(p.options(t1=0.05), scalarize=False)
     fast = afx.simulate_batch(system, q0, dq0, opts, system_axis=0)
     monkeypatch.setattr(batch_module, "compiler_options", lambda per_device: {})
     plain = afx.simulate_batch(system, q0, dq0, opts, system_axis=0)
