@@ -78,6 +78,19 @@ def test_batch_is_the_minor_axis():
     assert all(s[-1] == 4 for s in shapes[1:-1]), shapes  # (after the move to the last axis, before the move back)
 
 
+def test_blocks_follow_the_joints_and_the_l2_cache(monkeypatch):
+    """block_per_device: 1024 / n members as a power of two, capped at one member per
+    BLOCK_L2_BYTES_PER_MEMBER of the core's L2 where it is known, never below BATCH_MINOR_MIN."""
+    import afxntsm_jax._fast as fast
+
+    real = fast.l2_cache_bytes()
+    assert real is None or real > 0
+    for l2, want in ((None, [512, 256, 128, 64]), (2**21, [512, 256, 128, 64]), (2**19, [128, 128, 128, 64]),
+                     (2**16, [32, 32, 32, 32])):
+        monkeypatch.setattr(fast, "l2_cache_bytes", lambda l2=l2: l2)
+        assert [fast.block_per_device(n) for n in (2, 3, 6, 12)] == want, l2
+
+
 def test_private_hooks_named():
     """The private JAX hooks the fast path relies on, so a JAX upgrade that removes one fails here by name."""
     from jax._src import xla_bridge

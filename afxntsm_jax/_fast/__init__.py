@@ -15,6 +15,10 @@ transformations of their traced programs, without changing what they compute:
 same function is the reference it is tested against (tests/test_fast.py).
 """
 
+import functools
+import glob
+import os
+
 import jax
 import numpy as np
 
@@ -34,12 +38,38 @@ SCALARIZE_MIN_BATCH = 8
 BATCH_MINOR_MIN = 32
 
 
+@functools.cache
+def l2_cache_bytes() -> int | None:
+    """The L2 cache of one core in bytes (Linux: sysfs of CPU 0), None where unknown."""
+    for level in glob.glob("/sys/devices/system/cpu/cpu0/cache/index*/level"):
+        try:
+            with open(level) as f:
+                if f.read().strip() != "2":
+                    continue
+            with open(os.path.join(os.path.dirname(level), "size")) as f:
+                size = f.read().strip()
+            return int(size[:-1]) * {"K": 2**10, "M": 2**20}[size[-1]] if size[-1] in "KM" else int(size)
+        except (OSError, ValueError):
+            continue
+    return None
+
+
+#: L2 cache bytes per member of a block (`block_per_device`).
+BLOCK_L2_BYTES_PER_MEMBER = 4096
+
+
 def block_per_device(n: int) -> int:
     """Members per device run at once for an n-joint arm: larger chunks run in blocks of this
-    size, whose working set stays in the core's cache — about 1024 / n, a power of two, at least
-    `BATCH_MINOR_MIN` (B = 4096 on two devices: 2-DOF 1.4–1.6× faster in blocks of 512 than
-    unblocked, the 6-DOF UR5 1.5× faster in blocks of 128 than of 512, 3 links best at 256)."""
-    return max(BATCH_MINOR_MIN, 2 ** int(np.log2(1024 / max(n, 1))))
+    size, whose working set stays in the core's cache — about 1024 / n and at most one member per
+    `BLOCK_L2_BYTES_PER_MEMBER` of L2, a power of two, at least `BATCH_MINOR_MIN`. Measured, B = 4096
+    on two devices: on an AVX-512 machine, the 2-DOF loop 1.4–1.6× faster in blocks of 512 than
+    unblocked, the 6-DOF UR5 1.5× faster in blocks of 128 than of 512, 3 links best at 256; on an
+    AVX2 machine with 512 KiB of L2 per core, 128 best for every loop (2-DOF AFxNTSM 3.5e6 against
+    3.0e6 at 512, AFONTSM 1.4–1.7e6 against 7.5e5, the UR5 and 6 planar links as at 64 and above 256)."""
+    size = 1024 / max(n, 1)
+    if l2_cache_bytes():
+        size = min(size, l2_cache_bytes() / BLOCK_L2_BYTES_PER_MEMBER)
+    return max(BATCH_MINOR_MIN, 2 ** int(np.log2(size)))
 
 
 def member_chunk(n: int) -> int:
@@ -80,5 +110,5 @@ def batch_vmap(f, in_axes=0, *, per_device: int | None = None):
     return batch_minor_vmap(f, in_axes)
 
 
-__all__ = ["BATCH_MINOR_MIN", "CODEGEN_FLAGS", "SCALARIZE_MIN_BATCH", "batch_minor_vmap", "batch_vmap", "block_per_device", "compiler_options", "member_chunk",
+__all__ = ["BATCH_MINOR_MIN", "BLOCK_L2_BYTES_PER_MEMBER", "CODEGEN_FLAGS", "l2_cache_bytes", "SCALARIZE_MIN_BATCH", "batch_minor_vmap", "batch_vmap", "block_per_device", "compiler_options", "member_chunk",
            "configure_xla_cpu", "exp", "log", "scalar_op_count", "scalarize", "sincos", "split_entries"]
