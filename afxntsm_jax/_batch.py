@@ -136,7 +136,7 @@ def simulate_batch(
     if cs < SHARD_MIN_BATCH * len(devices):  # too small to pay for the partitioned execution
         devices = devices[:1]
     nd = len(devices)
-    blocks = -(-cs // (block_per_device(system.n) * nd))  # beyond a cache-sized block per device: equal blocks
+    blocks = -(-cs // (block_per_device(system.n, q0.dtype.itemsize) * nd))  # beyond a cache-sized block per device: equal blocks
     cs = -(-cs // (blocks * nd)) * nd
     if opts.scalarize is None:  # SIMD over members pays once each device has a few vectors' worth
         opts = dataclasses.replace(opts, scalarize=cs // nd >= SCALARIZE_MIN_BATCH)

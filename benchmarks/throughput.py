@@ -137,6 +137,21 @@ def api_path(mode):
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def machine():
+    """The CPU as the figures depend on it: model, cores, widest vector ISA, L2 per core."""
+    model, isa = platform.processor() or platform.machine(), "?"
+    try:
+        with open("/proc/cpuinfo") as f:
+            info = f.read()
+        model = next((ln.split(":", 1)[1].strip() for ln in info.splitlines() if ln.startswith("model name")), model)
+        flags = next((ln.split(":", 1)[1].split() for ln in info.splitlines() if ln.startswith("flags")), [])
+        isa = "AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else "SSE"
+    except OSError:
+        pass
+    l2 = afx._fast.l2_cache_bytes()
+    return f"{model}, {os.cpu_count()} cores, {isa}, L2 {l2 // 1024 if l2 else '?'} KiB per core"
+
+
 def scipy_single(q0, t_f, t1, dt):
     """scipy solve_ivp (RK45, max_step = dt, tight tolerances) on the NumPy right-hand side, B = 1."""
     from scipy.integrate import solve_ivp
@@ -161,8 +176,8 @@ def main(argv=None):
     opts = afx.SimOptions(t1=t1, dt=dt)
     N = opts.n_steps
     log(f"devices: {jax.devices()}; T = {t1} s, dt = {dt} s, N = {N} steps")
-    res = {"xla_flags": os.environ["XLA_FLAGS"], "t_final": t1, "dt": dt, "machine": f"{platform.processor() or platform.machine()}, "
-           f"{os.cpu_count()} cores", "devices": len(jax.devices()), "jax": jax.__version__}
+    res = {"xla_flags": os.environ["XLA_FLAGS"], "t_final": t1, "dt": dt, "machine": machine(),
+           "devices": len(jax.devices()), "jax": jax.__version__}
     sps = {}
     compile_s = {}
 
@@ -193,6 +208,8 @@ def main(argv=None):
     for B in (1, 256, 4096):
         q0, dq0, t_f = workload(B)
         for name, dtype in (("f64", jnp.float64), ("f32", jnp.float32)):
+            if B == 4096:  # its compile time measured afresh (B = 256 may have compiled the same block)
+                jax.clear_caches()
             first, warm, _, compiled = timed(jax_batch(q0, dq0, t_f, opts, dtype), repeat=5 if B < 4096 else 3)
             sps[f"jax_{name}_B{B}"] = B * N / warm
             if B == 4096 and name == "f64":

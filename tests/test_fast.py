@@ -80,7 +80,8 @@ def test_batch_is_the_minor_axis():
 
 def test_blocks_follow_the_joints_and_the_l2_cache(monkeypatch):
     """block_per_device: 1024 / n members as a power of two, capped at one member per
-    BLOCK_L2_BYTES_PER_MEMBER of the core's L2 where it is known, never below BATCH_MINOR_MIN."""
+    BLOCK_L2_BYTES_PER_MEMBER (4 KiB in float64, 1 KiB in float32) of the core's L2 where it is
+    known, never below BATCH_MINOR_MIN."""
     import afxntsm_jax._fast as fast
 
     real = fast.l2_cache_bytes()
@@ -89,6 +90,8 @@ def test_blocks_follow_the_joints_and_the_l2_cache(monkeypatch):
                      (2**16, [32, 32, 32, 32])):
         monkeypatch.setattr(fast, "l2_cache_bytes", lambda l2=l2: l2)
         assert [fast.block_per_device(n) for n in (2, 3, 6, 12)] == want, l2
+    monkeypatch.setattr(fast, "l2_cache_bytes", lambda: 2**19)
+    assert fast.block_per_device(2, itemsize=4) == 512 and fast.block_per_device(6, itemsize=4) == 128
 
 
 def test_private_hooks_named():

@@ -54,21 +54,22 @@ def l2_cache_bytes() -> int | None:
     return None
 
 
-#: L2 cache bytes per member of a block (`block_per_device`).
-BLOCK_L2_BYTES_PER_MEMBER = 4096
+#: L2 cache bytes per member of a block by the size of a float (`block_per_device`).
+BLOCK_L2_BYTES_PER_MEMBER = {8: 4096, 4: 1024}
 
 
-def block_per_device(n: int) -> int:
+def block_per_device(n: int, itemsize: int = 8) -> int:
     """Members per device run at once for an n-joint arm: larger chunks run in blocks of this
     size, whose working set stays in the core's cache — about 1024 / n and at most one member per
     `BLOCK_L2_BYTES_PER_MEMBER` of L2, a power of two, at least `BATCH_MINOR_MIN`. Measured, B = 4096
     on two devices: on an AVX-512 machine, the 2-DOF loop 1.4–1.6× faster in blocks of 512 than
     unblocked, the 6-DOF UR5 1.5× faster in blocks of 128 than of 512, 3 links best at 256; on an
     AVX2 machine with 512 KiB of L2 per core, 128 best for every loop (2-DOF AFxNTSM 3.5e6 against
-    3.0e6 at 512, AFONTSM 1.4–1.7e6 against 7.5e5, the UR5 and 6 planar links as at 64 and above 256)."""
+    3.0e6 at 512, AFONTSM 1.4–1.7e6 against 7.5e5, the UR5 and 6 planar links as at 64 and above 256;
+    in float32 the 2-DOF loop best at 512: 1.07e7 against 8.0e6 at 256 and 7.0–9.5e6 at 128)."""
     size = 1024 / max(n, 1)
     if l2_cache_bytes():
-        size = min(size, l2_cache_bytes() / BLOCK_L2_BYTES_PER_MEMBER)
+        size = min(size, l2_cache_bytes() / BLOCK_L2_BYTES_PER_MEMBER[8 if itemsize >= 8 else 4])
     return max(BATCH_MINOR_MIN, 2 ** int(np.log2(size)))
 
 

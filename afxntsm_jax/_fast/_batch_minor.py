@@ -298,15 +298,10 @@ def _custom_jvp_call(eqn, ins, B):
     if not any(map(_is_b, ins)):
         return None
     p = eqn.params
-    f = _batched_custom_jvp(p["call_jaxpr"], p["jvp_jaxpr_fun"], p["num_consts"], tuple(map(_is_b, ins)),
-                            tuple(v.aval.shape for v in eqn.outvars), B)
-    return [_Batched(o) for o in f(*map(_raw, ins))]
-
-
-@functools.lru_cache(maxsize=256)
-def _batched_custom_jvp(call, jvp_fun, nc, flags, out_shapes, B):
-    """The batch-minor custom-JVP function of one rule and batching, jitted and inlined: traced once,
-    its jaxpr copied into every use (the scalarised step calls each elementary kernel ~100 times)."""
+    call, nc, jvp_fun = p["call_jaxpr"], p["num_consts"], p["jvp_jaxpr_fun"]
+    flags = [_is_b(v) for v in ins]
+    xs = [_raw(v) for v in ins]
+    out_shapes = [v.aval.shape for v in eqn.outvars]
     batched = lambda vals, shapes: [_to_batched(v, s, B) for v, s in zip(vals, shapes)]  # noqa: E731
 
     @jax.custom_jvp
@@ -315,7 +310,7 @@ def _batched_custom_jvp(call, jvp_fun, nc, flags, out_shapes, B):
 
     @f.defjvp
     def f_jvp(primals, tangents):
-        jvp_jaxpr, consts, out_zeros = jvp_fun.call_wrapped(*[False] * (len(flags) - nc))
+        jvp_jaxpr, consts, out_zeros = jvp_fun.call_wrapped(*[False] * (len(ins) - nc))
         args = _mark(primals[nc:], flags[nc:]) + _mark(tangents[nc:], flags[nc:])
         outs = _eval(jvp_jaxpr, consts, args, B)
         primal, nonzero = batched(outs[:len(out_zeros)], out_shapes), iter(outs[len(out_zeros):])
@@ -323,7 +318,7 @@ def _batched_custom_jvp(call, jvp_fun, nc, flags, out_shapes, B):
                    for o, z, s in zip(primal, out_zeros, out_shapes)]
         return primal, tangent
 
-    return jax.jit(f, inline=True)
+    return [_Batched(o) for o in f(*xs)]
 
 
 def _custom_vjp_call(eqn, ins, B):

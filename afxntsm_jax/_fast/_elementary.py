@@ -169,10 +169,5 @@ def _log_jvp(primals, tangents):
     return log(x), dx / x
 
 
-_sincos_call, _exp_call, _log_call = (jax.jit(f, inline=True) for f in (sincos, exp, log))
-
 #: Element-wise primitives replaced by these implementations in `scalarize` and `batch_minor_vmap`.
-#: Jitted and inlined: each kernel is traced once per shape and dtype and its jaxpr copied into
-#: every use (the scalarised 2-DOF step has about 200: tracing each anew took most of its trace time).
-SUBSTITUTE = {lax.sin_p: lambda x: _sincos_call(x)[0], lax.cos_p: lambda x: _sincos_call(x)[1],
-              lax.exp_p: _exp_call, lax.log_p: _log_call}
+SUBSTITUTE = {lax.sin_p: lambda x: sincos(x)[0], lax.cos_p: lambda x: sincos(x)[1], lax.exp_p: exp, lax.log_p: log}
