@@ -111,5 +111,6 @@ def batch_vmap(f, in_axes=0, *, per_device: int | None = None):
     return batch_minor_vmap(f, in_axes)
 
 
-__all__ = ["BATCH_MINOR_MIN", "BLOCK_L2_BYTES_PER_MEMBER", "CODEGEN_FLAGS", "l2_cache_bytes", "SCALARIZE_MIN_BATCH", "batch_minor_vmap", "batch_vmap", "block_per_device", "compiler_options", "member_chunk",
-           "configure_xla_cpu", "exp", "log", "scalar_op_count", "scalarize", "sincos", "split_entries"]
+__all__ = ["BATCH_MINOR_MIN", "BLOCK_L2_BYTES_PER_MEMBER", "CODEGEN_FLAGS", "SCALARIZE_MIN_BATCH", "batch_minor_vmap",
+           "batch_vmap", "block_per_device", "compiler_options", "configure_xla_cpu", "exp", "l2_cache_bytes", "log",
+           "member_chunk", "scalar_op_count", "scalarize", "sincos", "split_entries"]

@@ -28,6 +28,7 @@ from jax.extend import core
 from . import _primitives as P
 from ._elementary import SUBSTITUTE
 
+
 class _Batched:
     """Marks an array whose last axis is the batch."""
 

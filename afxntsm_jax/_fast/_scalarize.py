@@ -32,6 +32,7 @@ from jax.extend import core
 from . import _primitives as P
 from ._elementary import SUBSTITUTE
 
+
 def _entries(x):
     """An array as an object array of its 0-d entries."""
     shape = np.shape(x)
