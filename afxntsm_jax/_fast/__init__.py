@@ -67,9 +67,9 @@ def block_per_device(n: int, itemsize: int = 8) -> int:
     AVX2 machine with 512 KiB of L2 per core, 128 best for every loop (2-DOF AFxNTSM 3.5e6 against
     3.0e6 at 512, AFONTSM 1.4–1.7e6 against 7.5e5, the UR5 and 6 planar links as at 64 and above 256;
     in float32 the 2-DOF loop best at 512: 1.07e7 against 8.0e6 at 256 and 7.0–9.5e6 at 128)."""
-    size = 1024 / max(n, 1)
-    if l2_cache_bytes():
-        size = min(size, l2_cache_bytes() / BLOCK_L2_BYTES_PER_MEMBER[8 if itemsize >= 8 else 4])
+    size, l2 = 1024 / max(n, 1), l2_cache_bytes()
+    if l2:
+        size = min(size, l2 / BLOCK_L2_BYTES_PER_MEMBER[8 if itemsize >= 8 else 4])
     return max(BATCH_MINOR_MIN, 2 ** int(np.log2(size)))
 
 
