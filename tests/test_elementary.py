@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jax.extend import core
 
 from afxntsm_jax._fast._elementary import exp, log, sincos
 
@@ -81,3 +82,18 @@ def test_derivatives():
     xe = x[:500]
     np.testing.assert_array_equal(np.asarray(jax.vmap(jax.grad(exp))(xe)), np.asarray(exp(xe)))
     assert_allclose(exp(xe), np.exp(np.asarray(xe)), rtol=3e-16, atol=0)  # ≤ 1 ulp, as above
+
+
+def test_one_equation_per_call():
+    """Each is one primitive equation, in value and in its gradient's program (the kernel is not
+    traced into it, so a transformation costs one rule per call: with a `jax.custom_jvp` the
+    gradient held the kernel's 50–60 equations); vmapped over any axis and eagerly as jitted."""
+    x = jnp.linspace(0.1, 3.0, 12).reshape(3, 4)
+    for name, f in {"exp": exp, "log": log, "sin": lambda v: sincos(v)[0], "cos": lambda v: sincos(v)[1]}.items():
+        for g in (f, jax.grad(lambda v: f(v).sum())):
+            eqns = jax.make_jaxpr(g)(x).jaxpr.eqns
+            assert len(eqns) <= 5 and not any(isinstance(v, core.ClosedJaxpr | core.Jaxpr)
+                                              for e in eqns for v in e.params.values()), name
+        want = np.asarray(jax.jit(f)(x))
+        np.testing.assert_array_equal(np.asarray(jax.vmap(f, in_axes=1, out_axes=1)(x)), want, err_msg=name)
+        np.testing.assert_array_equal(np.asarray(f(x)), want, err_msg=name)

@@ -103,11 +103,16 @@ def test_private_hooks_named():
     assert hasattr(core, "ClosedJaxpr") and hasattr(core, "Literal")  # both interpreters
     eqn = jax.make_jaxpr(lambda x: afx.numerics.safe_norm(x))(jnp.ones(2)).jaxpr.eqns[0]
     assert eqn.primitive.get_bind_params(eqn.params) is not None  # batch_minor's _bind
-    from afxntsm_jax._fast import sincos
-
-    cj = jax.make_jaxpr(sincos)(1.0).jaxpr.eqns[0]
-    assert cj.primitive.name == "custom_jvp_call"
+    square = jax.custom_jvp(lambda x: x * x)
+    square.defjvp(lambda p, t: (p[0] * p[0], 2 * p[0] * t[0]))
+    cj = jax.make_jaxpr(square)(1.0).jaxpr.eqns[0]
+    assert cj.primitive is core.primitives.custom_jvp_call_p
     assert {"call_jaxpr", "jvp_jaxpr_fun", "num_consts"} <= set(cj.params)  # custom_jvp_call rules
+    from jax.interpreters import ad, batching, mlir
+
+    # _elementary's primitives: their lowering (a cached call), JVP and batching rules
+    assert callable(mlir.core_call_lowering) and hasattr(ad, "primitive_jvps")
+    assert hasattr(batching, "primitive_batchers")
 
 
 def test_equal_leaves_passed_once():

@@ -71,7 +71,7 @@ def _elementwise(eqn, ins, B):
     sub = SUBSTITUTE.get(eqn.primitive)
     if sub is not None and not eqn.params.get("accuracy"):
         return [_Batched(sub(_to_batched(ins[0], shape, B)))]
-    return [_Batched(_bind(eqn, [_to_batched(v, shape, B) for v in ins]))]
+    return [_Batched(o) for o in _bind(eqn, [_to_batched(v, shape, B) for v in ins], True)]
 
 
 def _same_params(eqn, ins, B):

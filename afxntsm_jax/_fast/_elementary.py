@@ -11,18 +11,23 @@ the mantissa obtained by bit manipulation (log). Each result is "materialised"
 Accuracy (tests/test_elementary.py): float64 sin/cos within 1.2e-16 absolute of
 libm for |x| ≤ 1e5, log within 1 ulp; float32 within 2 ulp of float64 libm.
 For |x| beyond ~1e6 the reduction is backward-stable rather than exact (the
-error is a few ulp of x, the conditioning of sin itself there). Each has the exact
-derivative rule on its own values (a custom JVP: d(sin, cos) = (cos, −sin) dx,
-d exp x = exp(x) dx, d log x = dx / x), which `scalarize` keeps, so a gradient
-evaluates no further polynomial.
+error is a few ulp of x, the conditioning of sin itself there). Each is a primitive of its own (`_primitive`): one equation in a traced program, whatever its
+kernel's length, lowered as a call of one function per shape and dtype (which XLA inlines), with
+the exact derivative rule on its own values (d(sin, cos) = (cos, −sin) dx, d exp x = exp(x) dx,
+d log x = dx / x), so a gradient evaluates no further polynomial. (As `jax.custom_jvp` functions,
+each call re-traced its kernel in every transformation `scalarize`, `batch_minor_vmap` and
+reverse mode applied: 2-DOF gradient trace 25 s, against … with primitives.)
 """
 
+import functools
 import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+from jax.extend.core import Primitive
+from jax.interpreters import ad, batching, mlir
 
 # π/2 split for Cody–Waite: k·P1 and k·P2 are exact for |k| < 2^20 (float64), 2^15 (float32).
 _PIO2 = {
@@ -74,25 +79,36 @@ def _horner(z, coeffs):
     return acc
 
 
-@jax.custom_jvp
-def sincos(x):
-    """(sin x, cos x), element-wise; float32 or float64 (other dtypes use jnp)."""
-    return _sincos(x)
+def _primitive(name, kernel, jvp, n_out=1):
+    """An element-wise primitive computing ``kernel`` (float arrays), differentiated by
+    ``jvp(x, outs, dx)`` → tangents of the outputs, batched element-wise."""
+    p = Primitive(name)
+    p.multiple_results = n_out > 1
+    p.def_impl(jax.jit(kernel))
+    p.def_abstract_eval(lambda x: [x] * n_out if n_out > 1 else x)
 
+    @functools.cache
+    def closed(aval):
+        return jax.make_jaxpr(kernel)(jax.ShapeDtypeStruct(aval.shape, aval.dtype))
 
-@sincos.defjvp
-def _sincos_jvp(primals, tangents):
-    (x,), (dx,) = primals, tangents
-    s, c = sincos(x)
-    return (s, c), (c * dx, -s * dx)
+    def lower(ctx, x):  # a call of one function per aval in the module (mlir caches it), inlined by XLA
+        return mlir.core_call_lowering(ctx, x, name=name, call_jaxpr=closed(ctx.avals_in[0]))
+
+    def jvp_rule(primals, tangents):
+        (x,), (dx,) = primals, tangents
+        outs = p.bind(x)
+        return outs, jvp(x, outs, dx)
+
+    mlir.register_lowering(p, lower)
+    ad.primitive_jvps[p] = jvp_rule
+    batching.primitive_batchers[p] = lambda args, dims: (p.bind(*args), [dims[0]] * n_out if n_out > 1 else dims[0])
+    return p
 
 
 def _sincos(x):
     dt = np.dtype(x.dtype)
-    if dt not in _SIN:
-        return jnp.sin(x), jnp.cos(x)
     P1, P2, P3 = _PIO2[dt]
-    k = lax.stop_gradient(jnp.round(x * (2 / np.pi)))
+    k = jnp.round(x * (2 / np.pi))
     r = ((x - k * P1) - k * P2) - k * P3
     z = r * r
     sin_r = r + r * z * _horner(z, _SIN[dt])
@@ -108,6 +124,17 @@ def _sincos(x):
     return _materialise(x, s, c)  # NaN for non-finite x, through r
 
 
+sincos_p = _primitive("afx_sincos", _sincos, lambda x, sc, dx: [sc[1] * dx, -sc[0] * dx], n_out=2)
+
+
+def sincos(x):
+    """(sin x, cos x), element-wise; float32 or float64 (other dtypes use jnp)."""
+    x = jnp.asarray(x)
+    if np.dtype(x.dtype) not in _SIN:
+        return jnp.sin(x), jnp.cos(x)
+    return tuple(sincos_p.bind(x))
+
+
 def _pow2(j, dt):
     """2^j for integer j within the normal exponent range, by bit assembly."""
     itype, mbits, _ = _BITS[dt]
@@ -115,42 +142,34 @@ def _pow2(j, dt):
     return lax.bitcast_convert_type(one + (j.astype(itype) << mbits), dt)
 
 
-@jax.custom_jvp
-def exp(x):
-    """e^x, element-wise. float64: 2^k e^r with r = x − k ln2 (Cody–Waite) and a
-    degree-13 Taylor kernel; overflow to inf, underflow to 0. Other dtypes: jnp.exp
-    (XLA's float32 exp already vectorises)."""
+def _exp(x):
     dt = np.dtype(x.dtype)
-    if dt != np.float64:
-        return jnp.exp(x)
     hi, lo = _LN2[dt]
     xc = jnp.clip(x, -750.0, 710.0)
-    k = lax.stop_gradient(jnp.round(xc * (1 / math.log(2))))
+    k = jnp.round(xc * (1 / math.log(2)))
     r = (xc - k * hi) - k * lo
     ki = k.astype(jnp.int64)
     half = ki >> 1
     return _materialise(x, _horner(r, _EXP) * _pow2(half, dt) * _pow2(ki - half, dt))  # NaN through r
 
 
-@exp.defjvp
-def _exp_jvp(primals, tangents):
-    y = exp(primals[0])
-    return y, y * tangents[0]
+exp_p = _primitive("afx_exp", _exp, lambda x, y, dx: y * dx)
 
 
-@jax.custom_jvp
-def log(x):
-    """Natural log, element-wise; exact for positive normal x, ±inf, NaN, 0 and x < 0 as jnp.log.
+def exp(x):
+    """e^x, element-wise. float64: 2^k e^r with r = x − k ln2 (Cody–Waite) and a
+    degree-13 Taylor kernel; overflow to inf, underflow to 0. Other dtypes: jnp.exp
+    (XLA's float32 exp already vectorises)."""
+    x = jnp.asarray(x)
+    return exp_p.bind(x) if np.dtype(x.dtype) == np.float64 else jnp.exp(x)
 
-    Subnormal x is not handled exactly (the simulator floors |x| at tiny^{1/4} before logs).
-    """
+
+def _log(x):
     dt = np.dtype(x.dtype)
-    if dt not in _LOG:
-        return jnp.log(x)
     itype, mbits, sqrt_half = _BITS[dt]
-    bits = lax.bitcast_convert_type(lax.stop_gradient(x), itype)
+    bits = lax.bitcast_convert_type(x, itype)
     k = (bits - sqrt_half) >> mbits  # x = 2^k m with m in [√2/2, √2)
-    m = x * _pow2(-(k >> 1), dt) * _pow2((k >> 1) - k, dt)  # × 2^{−k} in two exact halves; dm/dx = 2^{−k}
+    m = x * _pow2(-(k >> 1), dt) * _pow2((k >> 1) - k, dt)  # × 2^{−k} in two exact halves
     k = k.astype(dt)
     f = m - 1
     s = f / (2 + f)
@@ -163,10 +182,20 @@ def log(x):
     return _materialise(x, jnp.where((x > 0) & (x < jnp.inf), out, special))
 
 
-@log.defjvp
-def _log_jvp(primals, tangents):
-    (x,), (dx,) = primals, tangents
-    return log(x), dx / x
+log_p = _primitive("afx_log", _log, lambda x, y, dx: dx / x)
+
+
+def log(x):
+    """Natural log, element-wise; exact for positive normal x, ±inf, NaN, 0 and x < 0 as jnp.log.
+
+    Subnormal x is not handled exactly (the simulator floors |x| at tiny^{1/4} before logs).
+    """
+    x = jnp.asarray(x)
+    return log_p.bind(x) if np.dtype(x.dtype) in _LOG else jnp.log(x)
+
+
+#: The primitives of this module: element-wise, to the program transformations of `_fast`.
+PRIMITIVES = frozenset({sincos_p, exp_p, log_p})
 
 
 #: Element-wise primitives replaced by these implementations in `scalarize` and `batch_minor_vmap`.

@@ -10,9 +10,11 @@ name, where a name-keyed rule would silently stop matching.
 from jax import lax
 from jax.extend.core import primitives as P
 
+from ._elementary import PRIMITIVES as ELEMENTARY
 
-#: Element-wise primitives: one output entry from the same entry of each operand.
-ELEMENTWISE = frozenset({
+
+#: Element-wise primitives: each output entry from the same entry of each operand (with `_elementary`'s own).
+ELEMENTWISE = ELEMENTARY | frozenset({
     P.abs_p, P.add_jaxvals_p, P.acos_p, P.acosh_p, P.add_p, P.and_p, P.asin_p, P.asinh_p, P.atan_p, P.atan2_p,
     P.atanh_p, P.bitcast_convert_type_p, P.cbrt_p, P.ceil_p, P.clamp_p, P.convert_element_type_p, P.copy_p,
     P.cos_p, P.cosh_p, P.div_p, P.eq_p, P.erf_p, P.erf_inv_p, P.erfc_p, P.exp_p, P.exp2_p,

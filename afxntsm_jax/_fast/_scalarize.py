@@ -54,12 +54,14 @@ def _assemble(obj, aval):
 def _elementwise(eqn, ins):
     shape = eqn.outvars[0].aval.shape
     ins = [np.broadcast_to(a, shape) for a in ins]
-    out = np.empty(shape, dtype=object)
+    outs = [np.empty(shape, dtype=object) for _ in eqn.outvars]
     sub = SUBSTITUTE.get(eqn.primitive) if not eqn.params.get("accuracy") else None
     for idx in np.ndindex(shape):
         args = [a[idx] for a in ins]
-        out[idx] = sub(jnp.asarray(args[0])) if sub else eqn.primitive.bind(*args, **eqn.params)
-    return out
+        values = sub(jnp.asarray(args[0])) if sub else eqn.primitive.bind(*args, **eqn.params)
+        for o, v in zip(outs, values if eqn.primitive.multiple_results else [values]):
+            o[idx] = v
+    return outs if eqn.primitive.multiple_results else outs[0]
 
 
 def _reduce(op):
