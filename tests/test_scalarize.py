@@ -109,3 +109,22 @@ def test_split_entries_round_trip():
     for a, b in zip(jax.tree_util.tree_leaves(rebuild(flat)), jax.tree_util.tree_leaves(tree)):
         assert a.shape == b.shape and a.dtype == b.dtype
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_common_subexpressions_once():
+    """An element-wise operation on the same entries is emitted once, also across inlined calls and
+    through the sin/cos → sincos substitution (the trigonometry that M, C and G each compute), and
+    not shared into a traced body (a scan's, whose values cannot leave it); the values unchanged."""
+    def g(q):
+        a = jnp.sin(q) * jnp.cos(q) + jax.jit(lambda r: jnp.sin(r) + (r * 2.0))(q) + q * 2.0
+        carry, _ = jax.lax.scan(lambda c, _: (c + jnp.sin(q) + (q * 2.0), None), a, None, length=2)
+        return carry
+
+    q = jnp.asarray([0.3, -1.2])
+    jaxpr = jax.make_jaxpr(scalarize(g))(q).jaxpr
+    count = lambda j, name: sum(e.primitive.name == name for e in j.eqns)  # noqa: E731
+    (scan,) = [e for e in jaxpr.eqns if e.primitive.name == "scan"]
+    body = scan.params["jaxpr"].jaxpr
+    assert count(jaxpr, "afx_sincos") == 2 and count(jaxpr, "mul") == 2 + 2  # per entry: sin·cos and q·2
+    assert count(body, "afx_sincos") == 2 and count(body, "mul") == 2
+    assert_allclose(scalarize(g)(q), g(q), rtol=1e-15, atol=0)

@@ -68,9 +68,10 @@ def _elementwise(eqn, ins, B):
     if not any(map(_is_b, ins)):
         return None
     shape = eqn.outvars[0].aval.shape
-    sub = SUBSTITUTE.get(eqn.primitive)
+    sub, index = SUBSTITUTE.get(eqn.primitive, (None, None))
     if sub is not None and not eqn.params.get("accuracy"):
-        return [_Batched(sub(_to_batched(ins[0], shape, B)))]
+        out = sub(_to_batched(ins[0], shape, B))
+        return [_Batched(out[index] if index is not None else out)]
     return [_Batched(o) for o in _bind(eqn, [_to_batched(v, shape, B) for v in ins], True)]
 
 

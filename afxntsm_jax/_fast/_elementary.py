@@ -198,5 +198,6 @@ def log(x):
 PRIMITIVES = frozenset({sincos_p, exp_p, log_p})
 
 
-#: Element-wise primitives replaced by these implementations in `scalarize` and `batch_minor_vmap`.
-SUBSTITUTE = {lax.sin_p: lambda x: sincos(x)[0], lax.cos_p: lambda x: sincos(x)[1], lax.exp_p: exp, lax.log_p: log}
+#: Element-wise primitives replaced by these implementations in `scalarize` and `batch_minor_vmap`:
+#: (function, the index of the output to take or None).
+SUBSTITUTE = {lax.sin_p: (sincos, 0), lax.cos_p: (sincos, 1), lax.exp_p: (exp, None), lax.log_p: (log, None)}

@@ -51,14 +51,30 @@ def _assemble(obj, aval):
     return jnp.stack([jnp.asarray(v, aval.dtype) for v in obj.ravel()]).reshape(obj.shape)
 
 
-def _elementwise(eqn, ins):
+def _elementwise(eqn, ins, memo):
+    """Per entry; an operation already applied to the same entries (the same objects) is taken
+    from ``memo`` (common subexpressions: the trigonometry of M, C and G, or sin and cos of one q,
+    computed once)."""
     shape = eqn.outvars[0].aval.shape
     ins = [np.broadcast_to(a, shape) for a in ins]
     outs = [np.empty(shape, dtype=object) for _ in eqn.outvars]
-    sub = SUBSTITUTE.get(eqn.primitive) if not eqn.params.get("accuracy") else None
+    sub, index = SUBSTITUTE.get(eqn.primitive, (None, None)) if not eqn.params.get("accuracy") else (None, None)
+    fn = sub or functools.partial(eqn.primitive.bind, **eqn.params)
+    try:
+        op = (sub,) if sub else (eqn.primitive, *sorted(eqn.params.items()))
+        hash(op)
+    except TypeError:
+        op = None
     for idx in np.ndindex(shape):
         args = [a[idx] for a in ins]
-        values = sub(jnp.asarray(args[0])) if sub else eqn.primitive.bind(*args, **eqn.params)
+        key = op and (op, *map(id, args))
+        if key in memo:
+            values = memo[key][1]
+        else:
+            values = fn(*args) if not sub else fn(jnp.asarray(args[0]))
+            if key:
+                memo[key] = (args, values)  # (the operands kept alive: their ids stay theirs)
+        values = values[index] if index is not None else values
         for o, v in zip(outs, values if eqn.primitive.multiple_results else [values]):
             o[idx] = v
     return outs if eqn.primitive.multiple_results else outs[0]
@@ -232,12 +248,18 @@ def _scan(eqn, ins):
     return _unflatten(carry_out, [o.shape for o in carry]) + y_objs
 
 
-def _eval(jaxpr, consts, args):
-    env = {}
+def _eval(jaxpr, consts, args, memo=None):
+    """``jaxpr`` on object arrays of entries; ``memo``: the element-wise results of this trace
+    level so far (`_elementwise`), shared with inlined calls, new in every traced body."""
+    env, memo = {}, {} if memo is None else memo
 
     def read(v):
-        if isinstance(v, core.Literal):
-            return _entries(np.asarray(v.val, v.aval.dtype))
+        if isinstance(v, core.Literal):  # one object per constant, so that its uses match in memo
+            x = np.asarray(v.val, v.aval.dtype)
+            key = ("literal", x.dtype, x.shape, x.tobytes())
+            if key not in memo:
+                memo[key] = _entries(x)
+            return memo[key]
         return env[v]
 
     for v, x in zip(jaxpr.constvars, consts):
@@ -249,7 +271,7 @@ def _eval(jaxpr, consts, args):
         prim = eqn.primitive
         inner = _inner_jaxpr(eqn) if prim in _INLINE else None
         if inner is not None:
-            outs = _eval(inner[0], inner[1], ins[len(ins) - len(inner[0].invars):])
+            outs = _eval(inner[0], inner[1], ins[len(ins) - len(inner[0].invars):], memo)
         elif prim is P.CUSTOM_JVP:
             outs = _custom_jvp_call(eqn, ins)
         elif prim is P.SCAN:
@@ -257,7 +279,7 @@ def _eval(jaxpr, consts, args):
         elif prim in P.IDENTITY:
             outs = ins
         elif prim in P.ELEMENTWISE:
-            outs = _elementwise(eqn, ins)
+            outs = _elementwise(eqn, ins, memo)
         elif prim in P.REDUCERS:
             outs = _reduce(P.REDUCERS[prim])(eqn, ins)
         elif prim in _STRUCTURAL:
