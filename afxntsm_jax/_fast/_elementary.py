@@ -11,12 +11,14 @@ the mantissa obtained by bit manipulation (log). Each result is "materialised"
 Accuracy (tests/test_elementary.py): float64 sin/cos within 1.2e-16 absolute of
 libm for |x| ≤ 1e5, log within 1 ulp; float32 within 2 ulp of float64 libm.
 For |x| beyond ~1e6 the reduction is backward-stable rather than exact (the
-error is a few ulp of x, the conditioning of sin itself there). Each is a primitive of its own (`_primitive`): one equation in a traced program, whatever its
+error is a few ulp of x, the conditioning of sin itself there).
+
+Each is a primitive of its own (`_primitive`): one equation in a traced program, whatever its
 kernel's length, lowered as a call of one function per shape and dtype (which XLA inlines), with
 the exact derivative rule on its own values (d(sin, cos) = (cos, −sin) dx, d exp x = exp(x) dx,
 d log x = dx / x), so a gradient evaluates no further polynomial. (As `jax.custom_jvp` functions,
-each call re-traced its kernel in every transformation `scalarize`, `batch_minor_vmap` and
-reverse mode applied: 2-DOF gradient trace 25 s, against … with primitives.)
+each call's kernel was re-traced by every transformation, `scalarize`, `batch_minor_vmap` and
+reverse mode: the 2-DOF gradient's trace took 25 s, against 3–4 s as primitives.)
 """
 
 import functools
