@@ -59,7 +59,7 @@ def _elementwise(eqn, ins, memo):
     ins = [np.broadcast_to(a, shape) for a in ins]
     outs = [np.empty(shape, dtype=object) for _ in eqn.outvars]
     sub, index = SUBSTITUTE.get(eqn.primitive, (None, None)) if not eqn.params.get("accuracy") else (None, None)
-    fn = sub or functools.partial(eqn.primitive.bind, **eqn.params)
+    fn = (lambda x: sub(jnp.asarray(x))) if sub else functools.partial(eqn.primitive.bind, **eqn.params)
     try:
         op = (sub,) if sub else (eqn.primitive, *sorted(eqn.params.items()))
         hash(op)
@@ -71,7 +71,7 @@ def _elementwise(eqn, ins, memo):
         if key in memo:
             values = memo[key][1]
         else:
-            values = fn(*args) if not sub else fn(jnp.asarray(args[0]))
+            values = fn(*args)
             if key:
                 memo[key] = (args, values)  # (the operands kept alive: their ids stay theirs)
         values = values[index] if index is not None else values
