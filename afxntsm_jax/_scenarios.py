@@ -223,6 +223,12 @@ class ScenarioConfig:
     def __getitem__(self, name) -> Distribution:
         return dict(self.dists)[name]
 
+    @property
+    def constant(self) -> bool:
+        """Whether every scenario is the same run: every distribution fixed, no measurement noise."""
+        noisy = any(np.any(np.asarray(dict(self[k].args).get("value", 1.0)) != 0) for k in ("noise_q", "noise_dq"))
+        return all(d.kind == "fixed" for _, d in self.dists) and not noisy
+
     def replace(self, **specs) -> "ScenarioConfig":
         """A copy with some parameters given new specs (as in `Distribution.from_spec`)."""
         table = {k: d.to_spec() for k, d in self.dists}

@@ -471,3 +471,21 @@ def test_two_processes_jax_distributed_equal_one(ref, tmp):
     assert json.loads(outs[0][0]) == {"process": 1, "processes": 2, "out": str(out)}
     assert json.loads(outs[1][0])["processes"] == 2
     _assert_same_npz(out / "results.npz", tmp / "ref" / "results.npz", rtol=0, atol=0)
+
+
+def test_constant_scenarios_warned(tmp, capsys):
+    """A study that samples nothing (every distribution fixed, no measurement noise: the paper's
+    Case 2 as a problem file) runs, but says that its N scenarios are one run; any distribution or
+    measurement noise makes the scenarios differ, and the warning goes."""
+    base = afx.paper_problem("paper2").scenarios()
+    assert base.constant
+    assert not base.replace(noise_q=1e-4).constant
+    assert not base.replace(mass_ratio={"dist": "uniform", "low": 1.0, "high": 1.5}).constant
+    assert not base.replace(fault_joint={"dist": "choice", "values": [1, 2]}).constant
+    args = ["montecarlo", "--case", "paper2", "--n", "2", "--t-final", "0.02", "--dt", "0.002", "--no-progress",
+            "--json"]
+    assert cli.main(args) == 0
+    err = capsys.readouterr().err
+    assert "all 2 scenarios are the same run" in err, err
+    assert cli.main([*args, "--sample", "mass_ratio={dist = 'uniform', low = 1.0, high = 1.5}"]) == 0
+    assert "same run" not in capsys.readouterr().err

@@ -152,6 +152,10 @@ def run(args):
     print(f"monte carlo: {o['n']} scenarios × {', '.join(names)}, {config.n_joints}-link arm, seed {o['seed']}, "
           f"{opts.t1:g} s at dt = {opts.dt:g} s, {jax.local_device_count()} local device(s), process "
           f"{jax.process_index() + 1}/{jax.process_count()}", file=sys.stderr)
+    if config.constant and o["n"] > 1:
+        print(f"monte carlo: warning: every scenario distribution is fixed and there is no measurement noise, so "
+              f"all {o['n']} scenarios are the same run; sample parameters with --sample NAME=SPEC or "
+              f"[scenario.NAME] tables (docs/montecarlo.md)", file=sys.stderr)
     result = run_montecarlo(
         config, o["n"], o["seed"], names, opts, out=args.out, chunk_size=o["chunk_size"],
         gains_override=o["gains"], dtype=jnp.float32 if o["dtype"] == "float32" else None,
