@@ -85,9 +85,9 @@ def test_derivatives():
 
 
 def test_one_equation_per_call():
-    """Each is one primitive equation, in value and in its gradient's program (the kernel is not
-    traced into it, so a transformation costs one rule per call: with a `jax.custom_jvp` the
-    gradient held the kernel's 50–60 equations); vmapped over any axis and eagerly as jitted."""
+    """Each is one primitive equation with no inner program, in value and in its gradient's program
+    (so a transformation costs one rule per call; a `jax.custom_jvp` carries its kernel's 50–60
+    equations, which every transformation re-traces); vmapped over any axis and eagerly as jitted."""
     x = jnp.linspace(0.1, 3.0, 12).reshape(3, 4)
     for name, f in {"exp": exp, "log": log, "sin": lambda v: sincos(v)[0], "cos": lambda v: sincos(v)[1]}.items():
         for g in (f, jax.grad(lambda v: f(v).sum())):
