@@ -226,8 +226,8 @@ class ScenarioConfig:
     @property
     def constant(self) -> bool:
         """Whether every scenario is the same run: every distribution fixed, no measurement noise."""
-        noisy = any(np.any(np.asarray(dict(self[k].args).get("value", 1.0)) != 0) for k in ("noise_q", "noise_dq"))
-        return all(d.kind == "fixed" for _, d in self.dists) and not noisy
+        return (all(d.kind == "fixed" for _, d in self.dists)
+                and not any(np.any(dict(self[k].args)["value"]) for k in ("noise_q", "noise_dq")))
 
     def replace(self, **specs) -> "ScenarioConfig":
         """A copy with some parameters given new specs (as in `Distribution.from_spec`)."""

@@ -238,11 +238,11 @@ def test_fusion_without_duplication_changes_speed_not_results(monkeypatch):
         assert dup[name]["status"] == nodup[name]["status"] == [0] * 64
         for key in afx.Metrics._fields:
             assert_allclose(nodup[name][key], dup[name][key], rtol=1e-12, atol=1e-14, err_msg=f"{name} {key}")
-    for arg, env, want in ((False, "1", True), (None, "0", True), (None, "1", False), (True, "0", False)):
+    for arg, switch, want in ((False, "1", True), (None, "0", True), (None, "1", False), (True, "0", False)):
         monkeypatch.setenv("XLA_FLAGS", "")
-        monkeypatch.setenv("AFXNTSM_DUPLICATE_FUSIONS", env)  # the CLI's switch, where the argument is None
+        monkeypatch.setenv("AFXNTSM_DUPLICATE_FUSIONS", switch)  # the CLI's switch, where the argument is None
         with pytest.warns(UserWarning, match="new process"):  # (this process's backend has started)
             _xla.configure_xla_cpu(one_device_per_core=False, duplicate_fusions=arg)
         flags = os.environ["XLA_FLAGS"]
-        assert (_xla.NO_DUPLICATION_EXTRA_OPTIONS in flags) == want, (arg, env, flags)
-        assert ("--xla_disable_hlo_passes=multi_output_fusion" in flags) == want, (arg, env, flags)
+        assert (_xla.NO_DUPLICATION_EXTRA_OPTIONS in flags) == want, (arg, switch, flags)
+        assert ("--xla_disable_hlo_passes=multi_output_fusion" in flags) == want, (arg, switch, flags)
