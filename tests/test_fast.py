@@ -113,6 +113,12 @@ def test_private_hooks_named():
     # _elementary's primitives: their lowering (a cached call), JVP and batching rules
     assert callable(mlir.core_call_lowering) and hasattr(ad, "primitive_jvps")
     assert hasattr(batching, "primitive_batchers")
+    from jax._src.interpreters.ad import JVPTracer, LinearizeTracer  # batch_minor's differentiated scalars
+
+    seen = []
+    jax.grad(lambda x: seen.append(type(x)) or x)(1.0)
+    jax.jvp(lambda x: seen.append(type(x)) or x, (1.0,), (1.0,))
+    assert len(seen) == 2 and all(issubclass(t, (JVPTracer, LinearizeTracer)) for t in seen)
 
 
 def test_equal_leaves_passed_once():
@@ -246,3 +252,31 @@ def test_fusion_without_duplication_changes_speed_not_results(monkeypatch):
         flags = os.environ["XLA_FLAGS"]
         assert (_xla.NO_DUPLICATION_EXTRA_OPTIONS in flags) == want, (arg, switch, flags)
         assert ("--xla_disable_hlo_passes=multi_output_fusion" in flags) == want, (arg, switch, flags)
+
+
+def test_shared_scalar_cotangent_summed_once():
+    """A differentiated scalar shared by the batch (a gain) is broadcast before a loop that uses it:
+    the reverse loop adds its cotangent up per member and sums it over the batch once, after the
+    loop, with no reduction over the batch in the loop; the gradient equals jax.vmap's (1e-12 relative)."""
+    def loss(vm):
+        def one(x, c):
+            y, _ = jax.lax.scan(lambda y, _: (y - 0.1 * c * jnp.sin(y) * c, None), x, None, length=8)
+            return y ** 2
+        return lambda c, xs: jnp.sum(vm(one, (0, None))(xs, c))
+
+    xs, c = jnp.linspace(0.1, 1.0, 6), jnp.asarray(0.7)
+
+    def reductions(jaxpr, in_loop=False):
+        n = 0
+        for e in jaxpr.eqns:
+            n += in_loop and e.primitive is jax.lax.reduce_sum_p
+            for v in e.params.values():
+                inner = getattr(v, "jaxpr", v)
+                if hasattr(inner, "eqns"):
+                    n += reductions(inner, in_loop or e.primitive is jax.lax.scan_p)
+        return n
+
+    grad = jax.grad(loss(batch_minor_vmap))
+    assert reductions(jax.make_jaxpr(grad)(c, xs).jaxpr) == 0
+    assert reductions(jax.make_jaxpr(jax.grad(loss(jax.vmap)))(c, xs).jaxpr) > 0  # (the pattern avoided)
+    assert_allclose(grad(c, xs), jax.grad(loss(jax.vmap))(c, xs), rtol=1e-12, atol=1e-15)

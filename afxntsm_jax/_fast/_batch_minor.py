@@ -10,7 +10,8 @@ carrying ones (broadcast, reshape, slice, transpose, pad) get the batch axis app
 the vectorisable polynomials of `_elementary` (XLA's are scalar library calls on CPU). Every fused loop then runs
 over the batch, contiguous, in SIMD; the program has the size of ``f``'s jaxpr whatever n is.
 Loops (`scan`, `while` with an unbatched predicate), checkpoints and custom JVP rules are kept
-as such, with interpreted bodies; any other primitive runs under `jax.vmap` with the batch
+as such, with interpreted bodies (a loop's differentiated unbatched scalars, the gains of a
+gradient, broadcast to the batch before it); any other primitive runs under `jax.vmap` with the batch
 axis moved to the front and back (correct, only not batch-minor).
 
 The same operations in the same order as ``f`` (a `dot_general` sums left to right), so the
@@ -23,10 +24,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+from jax._src.interpreters.ad import JVPTracer, LinearizeTracer  # (private: tests/test_fast.py names them)
 from jax.extend import core
 
 from . import _primitives as P
 from ._elementary import SUBSTITUTE
+
+
+#: The tracers of forward- and reverse-mode differentiation (`jax.jvp`; `jax.linearize`, `jax.grad`).
+_TANGENT_TRACERS = (JVPTracer, LinearizeTracer)
 
 
 class _Batched:
@@ -219,13 +225,25 @@ def _loop_flags(body_jaxpr, consts, n_const, n_carry, in_flags, B):
     return carry
 
 
+def _differentiated_scalar(v):
+    """An unbatched float scalar under differentiation (a gain of a tuning gradient)."""
+    return isinstance(v, _TANGENT_TRACERS) and np.ndim(v) == 0 and jnp.issubdtype(v.dtype, jnp.inexact)
+
+
 def _scan(eqn, ins, B):
     p = eqn.params
-    flags = [_is_b(v) for v in ins]
-    if not any(flags):
+    if not any(map(_is_b, ins)):
         return None
     jaxpr, jconsts = _closed(p["jaxpr"])
     nc, nk = p["num_consts"], p["num_carry"]
+    # The loop's differentiated unbatched scalars (gains) broadcast to the batch before it: in reverse
+    # mode their cotangents then add up per member in the loop and are summed over the batch once,
+    # after it, not at every use in every step (2-DOF gradient, 11 gains: 92 reductions per step;
+    # its compilation 16 s against 25–33 s). Not otherwise: a forward pass keeps the scalars shared
+    # (2-DOF loop, one shared system: 15 % faster so).
+    ins = [_Batched(jnp.broadcast_to(v, (B,))) if i < nc and _differentiated_scalar(v) else v
+           for i, v in enumerate(ins)]
+    flags = [_is_b(v) for v in ins]
     carry_flags = _loop_flags(jaxpr, jconsts, nc, nk, flags, B)
     consts, init, xs = ins[:nc], ins[nc:nc + nk], ins[nc + nk:]
     init = _lift(init, [v.aval.shape for v in eqn.invars[nc:nc + nk]], carry_flags, B)
