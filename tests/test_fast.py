@@ -255,21 +255,25 @@ def test_fusion_without_duplication_changes_speed_not_results(monkeypatch):
 
 
 def test_shared_scalar_cotangent_summed_once():
-    """A differentiated scalar shared by the batch (a gain) is broadcast before a loop that uses it:
-    the reverse loop adds its cotangent up per member and sums it over the batch once, after the
-    loop, with no reduction over the batch in the loop; the gradient equals jax.vmap's (1e-12 relative)."""
+    """A differentiated scalar shared by the batch (a gain), and a vector computed from it, are
+    broadcast before a loop that uses them: the reverse loop adds their cotangents up per member and
+    sums them over the batch once, after the loop, with no reduction over the batch in the loop; the
+    gradient equals jax.vmap's (1e-12 relative)."""
     def loss(vm):
         def one(x, c):
-            y, _ = jax.lax.scan(lambda y, _: (y - 0.1 * c * jnp.sin(y) * c, None), x, None, length=8)
+            w = c * jnp.arange(1.0, 3.0)
+            body = lambda y, _: (y - 0.1 * c * jnp.sin(y) * c - 0.01 * jnp.sum(w * y), None)  # noqa: E731
+            y, _ = jax.lax.scan(body, x, None, length=8)
             return y ** 2
         return lambda c, xs: jnp.sum(vm(one, (0, None))(xs, c))
 
-    xs, c = jnp.linspace(0.1, 1.0, 6), jnp.asarray(0.7)
+    xs, c = jnp.linspace(0.1, 1.2, 12).reshape(6, 2), jnp.asarray(0.7)  # (a carry of 2 per member)
 
-    def reductions(jaxpr, in_loop=False):
+    def reductions(jaxpr, in_loop=False):  # over the batch (the axis of size 6), inside a loop
         n = 0
         for e in jaxpr.eqns:
-            n += in_loop and e.primitive is jax.lax.reduce_sum_p
+            n += in_loop and e.primitive is jax.lax.reduce_sum_p and any(
+                e.invars[0].aval.shape[a] == len(xs) for a in e.params["axes"])
             for v in e.params.values():
                 inner = getattr(v, "jaxpr", v)
                 if hasattr(inner, "eqns"):

@@ -10,7 +10,7 @@ carrying ones (broadcast, reshape, slice, transpose, pad) get the batch axis app
 the vectorisable polynomials of `_elementary` (XLA's are scalar library calls on CPU). Every fused loop then runs
 over the batch, contiguous, in SIMD; the program has the size of ``f``'s jaxpr whatever n is.
 Loops (`scan`, `while` with an unbatched predicate), checkpoints and custom JVP rules are kept
-as such, with interpreted bodies (a loop's differentiated unbatched scalars, the gains of a
+as such, with interpreted bodies (a loop's differentiated unbatched constants, the gains of a
 gradient, broadcast to the batch before it); any other primitive runs under `jax.vmap` with the batch
 axis moved to the front and back (correct, only not batch-minor).
 
@@ -225,9 +225,9 @@ def _loop_flags(body_jaxpr, consts, n_const, n_carry, in_flags, B):
     return carry
 
 
-def _differentiated_scalar(v):
-    """An unbatched float scalar under differentiation (a gain of a tuning gradient)."""
-    return isinstance(v, _TANGENT_TRACERS) and np.ndim(v) == 0 and jnp.issubdtype(v.dtype, jnp.inexact)
+def _differentiated(v, max_size):
+    """An unbatched float array of at most ``max_size`` entries under differentiation (a gain)."""
+    return isinstance(v, _TANGENT_TRACERS) and np.size(v) <= max_size and jnp.issubdtype(v.dtype, jnp.inexact)
 
 
 def _scan(eqn, ins, B):
@@ -236,13 +236,15 @@ def _scan(eqn, ins, B):
         return None
     jaxpr, jconsts = _closed(p["jaxpr"])
     nc, nk = p["num_consts"], p["num_carry"]
-    # The loop's differentiated unbatched scalars (gains) broadcast to the batch before it: in reverse
-    # mode their cotangents then add up per member in the loop and are summed over the batch once,
-    # after it, not at every use in every step (2-DOF gradient, 11 gains: 92 reductions per step;
-    # its compilation 16 s against 25–33 s). Not otherwise: a forward pass keeps the scalars shared
-    # (2-DOF loop, one shared system: 15 % faster so).
-    ins = [_Batched(jnp.broadcast_to(v, (B,))) if i < nc and _differentiated_scalar(v) else v
-           for i, v in enumerate(ins)]
+    # The loop's differentiated unbatched constants (gains, and what the loop precomputes from them)
+    # broadcast to the batch before it: in reverse mode their cotangents then add up per member in
+    # the loop and are summed over the batch once, after it, not at every use in every step (2-DOF
+    # gradient, 11 gains: 92 reductions per step; compile 16 s against 25–33 s). Those no larger than
+    # the loop's carry only (the reverse loop's carry at most doubles), and not in a forward pass,
+    # which is faster with them shared (2-DOF loop, one shared system: 15 %).
+    carry_size = sum(int(np.prod(v.aval.shape)) for v in eqn.invars[nc:nc + nk])
+    ins = [_Batched(jnp.broadcast_to(jnp.expand_dims(v, -1), np.shape(v) + (B,)))
+           if i < nc and _differentiated(v, carry_size) else v for i, v in enumerate(ins)]
     flags = [_is_b(v) for v in ins]
     carry_flags = _loop_flags(jaxpr, jconsts, nc, nk, flags, B)
     consts, init, xs = ins[:nc], ins[nc:nc + nk], ins[nc + nk:]
