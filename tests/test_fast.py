@@ -113,7 +113,7 @@ def test_private_hooks_named():
     # _elementary's primitives: their lowering (a cached call), JVP and batching rules
     assert callable(mlir.core_call_lowering) and hasattr(ad, "primitive_jvps")
     assert hasattr(batching, "primitive_batchers")
-    from jax._src.interpreters.ad import JVPTracer, LinearizeTracer  # batch_minor's differentiated scalars
+    from jax._src.interpreters.ad import JVPTracer, LinearizeTracer  # batch_minor's differentiated constants
 
     seen = []
     jax.grad(lambda x: seen.append(type(x)) or x)(1.0)
@@ -254,7 +254,7 @@ def test_fusion_without_duplication_changes_speed_not_results(monkeypatch):
         assert ("--xla_disable_hlo_passes=multi_output_fusion" in flags) == want, (arg, switch, flags)
 
 
-def test_shared_scalar_cotangent_summed_once():
+def test_shared_constants_cotangent_summed_once():
     """A differentiated scalar shared by the batch (a gain), and a vector computed from it, are
     broadcast before a loop that uses them: the reverse loop adds their cotangents up per member and
     sums them over the batch once, after the loop, with no reduction over the batch in the loop; the
