@@ -242,9 +242,9 @@ def _scan(eqn, ins, B):
     # gradient, 11 gains: 92 reductions per step; compile 16 s against 25–33 s). Those no larger than
     # the loop's carry only (the reverse loop's carry at most doubles), and not in a forward pass,
     # which is faster with them shared (2-DOF loop, one shared system: 15 %).
-    carry_size = sum(int(np.prod(v.aval.shape)) for v in eqn.invars[nc:nc + nk])
-    ins = [_Batched(jnp.broadcast_to(jnp.expand_dims(v, -1), np.shape(v) + (B,)))
-           if i < nc and _differentiated(v, carry_size) else v for i, v in enumerate(ins)]
+    carry_size = sum(v.aval.size for v in eqn.invars[nc:nc + nk])
+    ins = [_Batched(_to_batched(v, np.shape(v), B)) if i < nc and _differentiated(v, carry_size) else v
+           for i, v in enumerate(ins)]
     flags = [_is_b(v) for v in ins]
     carry_flags = _loop_flags(jaxpr, jconsts, nc, nk, flags, B)
     consts, init, xs = ins[:nc], ins[nc:nc + nk], ins[nc + nk:]
