@@ -77,13 +77,13 @@ class AFONTSM(AbstractController):
         la = safe_log_abs(e)
         w = abs_pow(e, self.beta, la) * jnp.sign(e)  # sig^β(e)
         dw = self.beta * abs_pow(e, self.beta - 1, la) * de  # d/dt sig^β(e), 0 at e = 0 (as Π, eq. 18)
-        integral, derivative, dx = self.operator.outputs(z.x, w, dw, self.filter_weights())
+        integral, derivative = self.operator.outputs(z.x, w, dw, self.filter_weights())
         s = de + self.k1 * integral
         K = _bound(z.xi_hat, q, dq)
         v = self.k1 * derivative + self.k_s * s + K * sign(s, self.phi)
         u = computed_torque(nominal, q, dq, ddqd - v)
         dxi = adaptation_rates(s, q, dq, (self.lambda1, self.lambda2, self.lambda3))  # eq. 32
-        return ControlOutput(u, AFONTSMState(dxi, dx), s)
+        return ControlOutput(u, AFONTSMState(dxi, self.filter_rate(z.x, w)), s)
 
     def xi_hat(self, z):
         return z.xi_hat
@@ -92,6 +92,10 @@ class AFONTSM(AbstractController):
         """(C, d) of the fractional filter (`FractionalOperator.weights`), functions of α alone."""
         return self.operator.weights()
 
+    def filter_rate(self, x, w):
+        """ẋ of the fractional filter (`FractionalOperator.state_derivative`)."""
+        return self.operator.state_derivative(x, w)
+
     def prepared(self):
         return _PreparedAFONTSM(**{f.name: getattr(self, f.name) for f in dataclasses.fields(self)},
                                 weights=self.filter_weights())
@@ -99,12 +103,17 @@ class AFONTSM(AbstractController):
 
 class _PreparedAFONTSM(AFONTSM):
     """AFONTSM with its filter weights computed once per rollout (`AbstractController.prepared`):
-    23 exponentials of α per right-hand side otherwise, half the scalarised RK4 step's operations."""
+    23 exponentials of α per right-hand side otherwise, half the scalarised RK4 step's operations.
+    Its filter's ẋ is a `ModalRate`, so that an unrolled RK step forms the filter's stage states
+    directly (`_modal`; `ClosedLoop.evaluate` turns it into an array otherwise)."""
 
     weights: tuple = None
 
     def filter_weights(self):
         return self.weights
+
+    def filter_rate(self, x, w):
+        return self.operator.rate(w, self.weights[0])
 
     def prepared(self):
         return self

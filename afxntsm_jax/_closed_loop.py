@@ -8,6 +8,7 @@ import jax.numpy as jnp
 from ._actuation import Actuation
 from ._controllers import AbstractController, ControlOutput
 from ._faults import ActuatorFault
+from ._modal import materialise
 from ._numerics import safe_norm
 from ._plant import TwoLinkArm
 from ._reference import AbstractReference, Disturbance, paper_reference
@@ -67,21 +68,24 @@ class ClosedLoop(eqx.Module):
         return (q0, dq0, self.controller.init_state(self.n))
 
     def control(self, t, q, dq, z) -> ControlOutput:
-        """The control law at (t, q, q̇, z) with the reference at t: (u, ż, s)."""
-        return self.controller(t, q, dq, z, self.reference(t), self.nominal)
+        """The control law at (t, q, q̇, z) with the reference at t: (u, ż, s), ż as arrays."""
+        u, dz, s = self.controller(t, q, dq, z, self.reference(t), self.nominal)
+        return ControlOutput(u, materialise(dz, z), s)
 
-    def evaluate(self, t, y, held: ControlOutput | None = None, noise=None):
+    def evaluate(self, t, y, held: ControlOutput | None = None, noise=None, modal=False):
         """Returns (dy/dt, Outputs) at (t, y): eq. 1 closed by the control law.
 
         ``held``: the law's output of the last sample (digital control), else the law is
         evaluated at (t, y), on the measurement q + δq, q̇ + δq̇ when ``noise`` = (δq, δq̇).
         The actuator applies sat(u); the fault acts on it; friction opposes q̇ (SPEC §11).
+        ``modal``: ż may hold `ModalRate`s (and z `ModalStage`s), for `explicit_rk_step`.
         """
         q, dq, z = y
         ref = self.reference(t)
         if held is None:
             qm, dqm = (q, dq) if noise is None else (q + noise[0], dq + noise[1])
             u, dz, s = self.controller(t, qm, dqm, z, ref, self.nominal)
+            dz = dz if modal else materialise(dz, z)
         else:
             u, dz, s = held
         act = self.actuation

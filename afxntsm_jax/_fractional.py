@@ -42,6 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._checks import array_field, check
+from ._modal import ModalRate, ModalStage, read
 
 
 def _count(v) -> int:
@@ -118,7 +119,16 @@ class FractionalOperator(eqx.Module):
         return self.outputs(x, w, dw)[1]
 
     def outputs(self, x, w, dw, weights=None):
-        """(D^{α−1} w, D^{α} w, ẋ), with the weights (C, d) given or computed (`weights`)."""
+        """(D^{α−1} w, D^{α} w) = (C x + d w, C ẋ + d ẇ), C ẋ = (Σ C) w − (C ⊙ ω) · x; with the
+        weights (C, d) given or computed (`weights`). ``x`` an array or a `ModalStage`."""
         C, d = self.weights() if weights is None else weights
-        dx = self.state_derivative(x, w)
-        return x @ C + d * w, dx @ C + d * dw, dx
+        F = x.value if isinstance(x, ModalStage) else read(x, self.readout(C))
+        return F[..., 0] + d * w, w * jnp.sum(C) - F[..., 1] + d * dw
+
+    def readout(self, C):
+        """(C, C ⊙ ω): the functionals of x that `outputs` reads, (2, N + 1)."""
+        return jnp.stack([C, jnp.asarray(self.poles(), jnp.result_type(C)) * C])
+
+    def rate(self, w, C):
+        """ẋ as a `ModalRate` (its input w), for an RK step that forms its stages directly."""
+        return ModalRate(w, self.readout(C), tuple(map(float, self.poles())))

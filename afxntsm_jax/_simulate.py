@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _metrics
+from . import _metrics, _modal
 from ._actuation import check_sampling
 from ._checks import check, check_admissible
 from ._closed_loop import ClosedLoop, Outputs
@@ -154,7 +154,10 @@ def explicit_rk_step(solver, f, t, y, h, k1, loop=False):
 
     Written out stage by stage (unrolled, zero coefficients skipped), so XLA
     fuses the whole step; diffrax's own `step` loops over stages instead.
-    ``k1`` = f(t, y) is passed in because the rollout already evaluated it.
+    ``k1`` = f(t, y) is passed in because the rollout already evaluated it; ``h`` a float, or a
+    concrete array. Where ``f`` gives a
+    `ModalRate` (a diagonal linear state's ẋ, unrolled stages only), that state's stages are
+    formed from y and the stage inputs directly (`_modal`), not through each other.
     ``loop``: where each stage uses only the one before (classical RK4, midpoint), the stages
     run as a `lax.scan` over their coefficients instead, so ``f`` is compiled once, not once
     per stage (the array program of a 6-DOF arm: a third of the compile time, as fast).
@@ -172,15 +175,18 @@ def explicit_rk_step(solver, f, t, y, h, k1, loop=False):
             k = f(t + c_i * h, add(h * a_i, y, k))
             return (k, add(b_i, acc, k)), None
 
-        coeffs = jnp.asarray(np.array([[a[-1] for a in tab.a_lower], tab.c, tab.b_sol[1:]]), h.dtype)
+        dtype = jnp.result_type(*jax.tree_util.tree_leaves(y))
+        coeffs = jnp.asarray(np.array([[a[-1] for a in tab.a_lower], tab.c, tab.b_sol[1:]]), dtype)
         acc = jax.tree_util.tree_map(lambda k_: float(tab.b_sol[0]) * k_, k1)
         (_, acc), _ = jax.lax.scan(stage, (k1, acc), coeffs.T)
         return add(h, y, acc)
 
-    def combine(coeffs, ks):
-        terms = [(float(c), k) for c, k in zip(coeffs, ks) if c != 0]
-        return jax.tree_util.tree_map(lambda y_, *k_: y_ + h * sum(c * kk for (c, _), kk in zip(terms, k_)),
-                                      y, *[k for _, k in terms])
+    def combine(coeffs, ks):  # a `ModalRate` leaf of k: its stage from y and the stage inputs (`_modal`)
+        def leaf(y_, *k_):
+            if _modal.is_rate(k_[0]):
+                return _modal.stage(y_, k_, tab.a_lower, tab.b_sol, h)
+            return y_ + h * sum(float(c) * kk for c, kk in zip(coeffs, k_) if c != 0)
+        return jax.tree_util.tree_map(leaf, y, *ks)
 
     ks = [k1]
     for a_i, c_i in zip(tab.a_lower, tab.c):
@@ -219,11 +225,12 @@ def rollout(system: ClosedLoop, q0, dq0, opts: SimOptions = SimOptions(), *, den
     sampled, noisy = act is not None and act.sampled, act is not None and act.noisy
 
     if not opts.adaptive:
-        h = jnp.asarray(dt, dtype)
+        h = dt  # a Python float: static, as `_modal` needs it
         control, ctl0 = _sampler(system, y0, dt, dtype)
 
         def advance(y, status, i, ctl, loop):
             ctl, kw = control(i, y, ctl)
+            kw = dict(kw, modal=not loop and hasattr(solver, "tableau"))
             k1, out = system.evaluate(step_t(i), y, **kw)  # outputs at t_i and RK stage 1
             field = lambda t, y_: system.evaluate(t, y_, **kw)[0]  # noqa: E731
             y1 = explicit_rk_step(solver, field, step_t(i), y, h, k1, loop)

@@ -128,3 +128,23 @@ def test_common_subexpressions_once():
     assert count(jaxpr, "afx_sincos") == 2 and count(jaxpr, "mul") == 2 + 2  # per entry: sin·cos and q·2
     assert count(body, "afx_sincos") == 2 and count(body, "mul") == 2
     assert_allclose(scalarize(g)(q), g(q), rtol=1e-15, atol=0)
+
+
+def test_long_contractions_stay_array_products():
+    """A dot_general summing more than ARRAY_CONTRACTION terms stays one array product in the
+    scalarised program (its operand read as one block); a short one becomes explicit sums. Values
+    and gradients equal the array program's (1e-14)."""
+    from afxntsm_jax._fast._scalarize import ARRAY_CONTRACTION
+
+    n = ARRAY_CONTRACTION + 1
+    g = lambda X, c, A, v: (jnp.sin(X) @ c, A @ v)  # noqa: E731  (n terms; 2 terms)
+    rng = np.random.default_rng(4)
+    args = [jnp.asarray(rng.normal(size=s)) for s in ((2, n), (n,), (2, 2), (2,))]
+    dots = [e.params["dimension_numbers"] for e in jax.make_jaxpr(scalarize(g))(*args).jaxpr.eqns
+            if e.primitive.name == "dot_general"]
+    assert len(dots) == 1 and dots[0][0][0] == (1,)
+    for a, b in zip(scalarize(g)(*args), g(*args)):
+        assert_allclose(a, b, rtol=1e-14, atol=1e-15)
+    loss = lambda h: lambda *a: jnp.sum(h(*a)[0] ** 2) + jnp.sum(h(*a)[1])  # noqa: E731
+    for a, b in zip(jax.grad(loss(scalarize(g)), argnums=(0, 1))(*args), jax.grad(loss(g), argnums=(0, 1))(*args)):
+        assert_allclose(a, b, rtol=1e-14, atol=1e-15)

@@ -96,8 +96,16 @@ def _reduce(op):
     return rule
 
 
+#: A `dot_general` summing more terms than this stays one array product (`_fallback`): its operand
+#: is then read once, as one (k, B) block, not entry by entry in every fusion that uses an output
+#: (the fractional filter's readouts, 23 terms: the 2-DOF AFONTSM loop ×1.6, see README).
+ARRAY_CONTRACTION = 8
+
+
 def _dot_general(eqn, ins):
     lhs, rhs = ins
+    if math.prod(lhs.shape[d] for d in eqn.params["dimension_numbers"][0][0]) > ARRAY_CONTRACTION:
+        return _fallback(eqn, ins)
     (lc, rc), (lb, rb) = eqn.params["dimension_numbers"]
     lc, rc, lb, rb = map(list, (lc, rc, lb, rb))
     lf = [d for d in range(lhs.ndim) if d not in lc + lb]
