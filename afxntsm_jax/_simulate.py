@@ -66,8 +66,8 @@ class SimOptions:
     - ``scalarize``: emit the fixed-step RK step entry by entry (`scalarize`),
       which vectorises over a vmapped batch (forward and gradient; at B = 64
       2.5–3× faster than the array program, for 2× its compile time; not
-      AFONTSM's gradient, 6× slower than the array program's and 2 min of
-      compilation at B = 64: leave it off there);
+      AFONTSM's gradient, 1.6× slower than the array program's and 74 s of
+      compilation against 12 s at B = 64: leave it off there);
       ``None`` (default) = on in `simulate_batch` from `SCALARIZE_MIN_BATCH`
       members per device, off elsewhere (pass True to a vmapped `rollout`).
     """

@@ -19,11 +19,13 @@ CODEGEN_FLAGS = {
 #: `configure_xla_cpu(duplicate_fusions=False)`: XLA's loop fusion without copying a producer into
 #: each of its consumers. XLA CPU fuses that way when multi-output fusion is on
 #: (`CpuInstructionFusion(may_duplicate=false)`), whose own pass is then disabled, as it makes
-#: things slower. Measured, B = 4096, T = 1 s, AVX2 machine, 4 alternated process pairs: 2-DOF
-#: AFONTSM 1.34× faster (2.19–2.44e6 against 1.48–1.89e6 traj-steps/s; its HLO a quarter of the
-#: fused instructions), the 2-DOF AFxNTSM loop unchanged (3.45–4.53e6 against 3.26–4.33e6); but the
-#: 2-DOF gradient 3.7× slower (B = 64, T = 1 s), 6 planar links 0.56× and the UR5's compilation
-#: unbounded (over 7 min and 24 GB, stopped): for forward studies of 2-DOF systems only.
+#: things slower. Measured on the AVX2 machine: `afxntsm montecarlo --n 100000 --case paper2` (the
+#: AFxNTSM loop) 4 min 15 s against 5 min 05 s (session 16), the AFxNTSM loop at B = 4096 within the
+#: machine's noise of the default; but since the fractional filter's RK stages are formed in closed
+#: form (`_modal`, session 19), 2-DOF AFONTSM 0.6× (1.8–2.2e6 against 3.1–3.3e6 traj-steps/s, two
+#: alternated process pairs), the 2-DOF gradient 3.7× slower (B = 64, T = 1 s), 6 planar links 0.56×
+#: and the UR5's compilation unbounded (over 7 min and 24 GB, stopped): for forward studies of the
+#: 2-DOF FxNTSM/AFxNTSM loops only.
 NO_DUPLICATION_EXTRA_OPTIONS = "xla_cpu_use_multi_output_fusion=true"
 NO_DUPLICATION_FLAGS = {"xla_disable_hlo_passes": "multi_output_fusion"}
 
@@ -32,8 +34,8 @@ def configure_xla_cpu(one_device_per_core: bool = True, duplicate_fusions: bool 
     """Sets `CODEGEN_FLAGS` and, by default, one XLA CPU device per core (so batched
     commands shard over all of them) in XLA_FLAGS. ``duplicate_fusions=False``: XLA's fusion
     without duplication (`NO_DUPLICATION_EXTRA_OPTIONS`), for a process that runs forward batches
-    of 2-DOF systems only (Monte Carlo, settling studies; AFONTSM 1.34× faster), much slower for
-    gradients and larger robots. None (default): False where the environment sets
+    of the 2-DOF FxNTSM/AFxNTSM loops only (Monte Carlo, settling studies), much slower for
+    AFONTSM, gradients and larger robots. None (default): False where the environment sets
     AFXNTSM_DUPLICATE_FUSIONS=0 (so a CLI run can choose it), else True.
 
     Must run before JAX starts its backend (before the first computation; importing jax or
