@@ -154,10 +154,9 @@ def explicit_rk_step(solver, f, t, y, h, k1, loop=False):
 
     Written out stage by stage (unrolled, zero coefficients skipped), so XLA
     fuses the whole step; diffrax's own `step` loops over stages instead.
-    ``k1`` = f(t, y) is passed in because the rollout already evaluated it; ``h`` a float, or a
-    concrete array. Where ``f`` gives a
-    `ModalRate` (a diagonal linear state's ẋ, unrolled stages only), that state's stages are
-    formed from y and the stage inputs directly (`_modal`), not through each other.
+    ``k1`` = f(t, y) is passed in because the rollout already evaluated it; ``h`` is a float (or a
+    concrete array). Where ``f`` gives a `ModalRate` (a diagonal linear state's ẋ; unrolled stages
+    only), that state's stages are formed from y and the stage inputs directly (`_modal`).
     ``loop``: where each stage uses only the one before (classical RK4, midpoint), the stages
     run as a `lax.scan` over their coefficients instead, so ``f`` is compiled once, not once
     per stage (the array program of a 6-DOF arm: a third of the compile time, as fast).
