@@ -284,3 +284,41 @@ def test_shared_constants_cotangent_summed_once():
     assert reductions(jax.make_jaxpr(grad)(c, xs).jaxpr) == 0
     assert reductions(jax.make_jaxpr(jax.grad(loss(jax.vmap)))(c, xs).jaxpr) > 0  # (the pattern avoided)
     assert_allclose(grad(c, xs), jax.grad(loss(jax.vmap))(c, xs), rtol=1e-12, atol=1e-15)
+
+
+def test_short_loops_unrolled_in_differentiated_loops():
+    """A loop of at most UNROLL_DIFFERENTIATED iterations (the array program's RK stages) inside a
+    loop under differentiation is unrolled; in a forward pass it stays a loop. The gradient equals
+    jax.vmap's (1e-12 relative)."""
+    from afxntsm_jax._fast._batch_minor import UNROLL_DIFFERENTIATED
+
+    def loss(vm):
+        def one(x, c):
+            stage = lambda k, a: (jnp.tanh(x0 + a * k) * c, None)  # noqa: E731
+            def step(y, _):
+                nonlocal x0
+                x0 = y
+                k, _ = jax.lax.scan(stage, y, jnp.linspace(0.1, 0.3, UNROLL_DIFFERENTIATED))
+                return y + 0.01 * k, None
+            x0 = x
+            y, _ = jax.lax.scan(step, x, None, length=5)
+            return jnp.sum(y ** 2)
+        return lambda c, xs: jnp.sum(vm(one, (0, None))(xs, c))
+
+    def inner_unroll(jaxpr):  # the unroll parameters of the loops of UNROLL_DIFFERENTIATED iterations
+        out = []
+        for e in jaxpr.eqns:
+            if e.primitive is jax.lax.scan_p and e.params["length"] == UNROLL_DIFFERENTIATED:
+                out.append(e.params["unroll"])
+            for v in e.params.values():
+                inner = getattr(v, "jaxpr", v)
+                if hasattr(inner, "eqns"):
+                    out += inner_unroll(inner)
+        return out
+
+    xs, c = jnp.linspace(0.1, 1.2, 12).reshape(6, 2), jnp.asarray(0.7)
+    grad = jax.grad(loss(batch_minor_vmap))
+    assert inner_unroll(jax.make_jaxpr(loss(batch_minor_vmap))(c, xs).jaxpr) == [1]
+    unrolls = inner_unroll(jax.make_jaxpr(grad)(c, xs).jaxpr)
+    assert unrolls and all(u is True or u >= UNROLL_DIFFERENTIATED for u in unrolls), unrolls
+    assert_allclose(grad(c, xs), jax.grad(loss(jax.vmap))(c, xs), rtol=1e-12, atol=1e-15)

@@ -230,6 +230,14 @@ def _differentiated(v, max_size):
     return isinstance(v, _TANGENT_TRACERS) and np.size(v) <= max_size and jnp.issubdtype(v.dtype, jnp.inexact)
 
 
+#: A loop of at most this many iterations inside a loop under differentiation is unrolled: the array
+#: program's RK stages (`explicit_rk_step(loop=True)`, 3 iterations). Measured, UR5, B = 64, T = 1 s,
+#: 11 gains, one process: gradient 7.40 → 5.61 s (forward 1.10 s), first call 42 → 48 s, gradients
+#: equal to 1e-15. A forward pass keeps them looped (a third of its compile time).
+UNROLL_DIFFERENTIATED = 4
+_IN_DIFFERENTIATED_LOOP = False  # (while tracing the body of a loop whose inputs are under differentiation)
+
+
 def _scan(eqn, ins, B):
     p = eqn.params
     if not any(map(_is_b, ins)):
@@ -253,14 +261,23 @@ def _scan(eqn, ins, B):
     xs = [_raw(v) for v in xs]
     y_flags = []
 
+    outer = _IN_DIFFERENTIATED_LOOP
+    differentiated = outer or any(isinstance(_raw(v), _TANGENT_TRACERS) for v in ins)
+    unroll = True if outer and p["length"] <= UNROLL_DIFFERENTIATED else p["unroll"]
+
     def body(carry, x):
-        outs = _eval(jaxpr, jconsts, list(consts) + _mark(carry, carry_flags) + _mark(x, xs_flags), B)
+        global _IN_DIFFERENTIATED_LOOP
+        _IN_DIFFERENTIATED_LOOP = differentiated
+        try:
+            outs = _eval(jaxpr, jconsts, list(consts) + _mark(carry, carry_flags) + _mark(x, xs_flags), B)
+        finally:
+            _IN_DIFFERENTIATED_LOOP = outer
         c_out = _lift(outs[:nk], [v.aval.shape for v in jaxpr.outvars[:nk]], carry_flags, B)
         y_flags[:] = [_is_b(o) for o in outs[nk:]]
         return c_out, [_raw(o) for o in outs[nk:]]
 
     carry, ys = lax.scan(body, [_raw(v) for v in init], xs, length=p["length"], reverse=p["reverse"],
-                         unroll=p["unroll"])
+                         unroll=unroll)
     return _mark(carry, carry_flags) + _mark(ys, y_flags)
 
 
