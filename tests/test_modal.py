@@ -1,5 +1,6 @@
 """Diagonal linear states in an RK step (afxntsm_jax._modal): the closed-form stages equal the RK chain."""
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -45,7 +46,7 @@ def test_rate_materialises_to_the_filter_derivative():
     z = afx.AFONTSMState(jnp.array([0.1, 0.2, 0.05]), jnp.asarray(np.random.default_rng(1).normal(size=(2, 23))))
     t = jnp.asarray(0.3)
     plain = system.evaluate(t, (q, dq, z))[0]
-    prepared = system.__class__(**{**vars(system), "controller": c.prepared()})
+    prepared = eqx.tree_at(lambda s: s.controller, system, c.prepared())
     lazy = prepared.evaluate(t, (q, dq, z), modal=True)[0]
     assert isinstance(lazy[2].x, _modal.ModalRate)
     np.testing.assert_array_equal(_modal.materialise(lazy, (q, dq, z))[2].x, plain[2].x)
