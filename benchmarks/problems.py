@@ -20,7 +20,7 @@ reported as trajectory-steps per second and as a ratio to ``direct``.
 
 from afxntsm_jax.cli import configure_xla_cpu
 
-configure_xla_cpu()
+configure_xla_cpu(cache=False)  # (compile times measured cold)
 
 import argparse  # noqa: E402
 import json  # noqa: E402

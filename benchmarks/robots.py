@@ -21,7 +21,7 @@ Compile times are JAX's trace, lowering and compile events of the first call.
 
 from afxntsm_jax.cli import configure_xla_cpu
 
-configure_xla_cpu()
+configure_xla_cpu(cache=False)  # (compile times measured cold)
 
 import argparse  # noqa: E402
 import json  # noqa: E402

@@ -13,18 +13,20 @@ relative, float64), and that the gradient of the scalarised and of the array pro
 
 XLA is configured as the `afxntsm` CLI configures it (`configure_xla_cpu`: `CODEGEN_FLAGS`,
 i.e. 512-bit vectors and each time loop compiled as one kernel, and one XLA device per
-core, so `simulate_batch` shards each chunk over all cores); flags already in XLA_FLAGS
-are kept. NumPy runs single-threaded element-wise ops as a user's script would. The rows
+core, so `simulate_batch` shards each chunk over all cores), without its compilation cache
+(every compile time is a cold one); flags already in XLA_FLAGS are kept. NumPy runs single-threaded element-wise ops as a user's script would. The rows
 ``api_plain_f64_B4096`` and ``api_configured_f64_B4096`` run the README's batch example (4096
 fault times, T = 2 s) as a user's plain script in a fresh process without XLA_FLAGS, without and
-with `afx.configure_xla_cpu()` first (JSON ``api_path``: first-call seconds, devices).
+with `afx.configure_xla_cpu()` first (JSON ``api_path``: first-call seconds, devices), the
+latter twice with one new compilation cache (``configured`` compiles, ``configured_cached`` finds
+the program in the cache, as a second run of the same study does).
 """
 
 import os
 
 from afxntsm_jax.cli import configure_xla_cpu
 
-configure_xla_cpu()  # before JAX starts its backend
+configure_xla_cpu(cache=False)  # before JAX starts its backend
 
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
@@ -32,6 +34,7 @@ import json  # noqa: E402
 import platform  # noqa: E402
 import resource  # noqa: E402
 import sys  # noqa: E402
+import tempfile  # noqa: E402
 import time  # noqa: E402
 
 import equinox as eqx  # noqa: E402
@@ -116,8 +119,8 @@ def robot_workloads(B, seed=0):
 API_SCRIPT = """
 import json, sys, time
 import afxntsm_jax as afx
-if sys.argv[1] == "configured":
-    afx.configure_xla_cpu()
+if sys.argv[1].startswith("configured"):
+    afx.configure_xla_cpu()  # (its compilation cache: AFXNTSM_CACHE_DIR)
 import jax, jax.numpy as jnp, equinox as eqx
 jax.config.update("jax_enable_x64", True)
 system = afx.paper_system(2)
@@ -138,7 +141,7 @@ print(json.dumps({"first_s": first, "traj_steps_per_s": B * opts.n_steps / min(w
 FORWARD_SCRIPT = """
 import json, sys
 from afxntsm_jax.cli import configure_xla_cpu
-configure_xla_cpu(duplicate_fusions=False)
+configure_xla_cpu(duplicate_fusions=False, cache=False)
 from benchmarks import throughput as bt
 print(json.dumps(bt.forward_rows(float(sys.argv[1]))))
 """
@@ -157,16 +160,18 @@ def forward_rows(t1):
     return out
 
 
-def api_path(mode):
-    """The README's batch example run as a plain script in a fresh process without XLA_FLAGS."""
-    return _fresh_process(API_SCRIPT, mode)
+def api_path(mode, cache_dir=""):
+    """The README's batch example run as a plain script in a fresh process without XLA_FLAGS,
+    with `configure_xla_cpu`'s compilation cache in ``cache_dir`` ("": none)."""
+    return _fresh_process(API_SCRIPT, mode, env={"AFXNTSM_CACHE_DIR": cache_dir})
 
 
-def _fresh_process(script, *args):
-    """The last line of ``script``'s stdout as JSON, run in a new process without XLA_FLAGS."""
+def _fresh_process(script, *args, env=None):
+    """The last line of ``script``'s stdout as JSON, run in a new process without XLA_FLAGS (and
+    with the variables ``env``)."""
     import subprocess
 
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"} | (env or {})
     out = subprocess.run([sys.executable, "-c", script, *map(str, args)], env=env, capture_output=True, text=True,
                          check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -337,8 +342,11 @@ def main(argv=None):
 
     # --- the Python API as a user's script runs it (issue 18 item 5), beside the CLI's configuration ---
     res["api_path"] = {}
-    for mode in ("plain", "configured"):
-        r = res["api_path"][mode] = api_path(mode)
+    with tempfile.TemporaryDirectory() as cache:
+        api = {mode: api_path(mode, cache if mode != "plain" else "")
+               for mode in ("plain", "configured", "configured_cached")}
+    for mode, r in api.items():
+        res["api_path"][mode] = r
         sps[f"api_{mode}_f64_B4096"] = r["traj_steps_per_s"]
         log(f"API script ({mode}, README batch example, T = 2 s): {r['devices']} device(s), first call "
             f"{r['first_s']:.1f} s, warm {r['traj_steps_per_s']:.3g} traj-steps/s")

@@ -1,9 +1,13 @@
 """Test configuration: float64 on (as diffrax/equinox tests do), shared helpers."""
 
 # The CLI's CPU code generation (afxntsm_jax.cli.CODEGEN_FLAGS), so that in-process runs are
-# bitwise comparable with CLI subprocesses; but one device, unless the environment says otherwise.
+# bitwise comparable with CLI subprocesses; but one device, unless the environment says otherwise,
+# and no compilation cache (every test compiles afresh; CLI subprocesses inherit AFXNTSM_CACHE_DIR).
+import os
+
 from afxntsm_jax.cli import configure_xla_cpu  # (starts no JAX backend)
 
+os.environ.setdefault("AFXNTSM_CACHE_DIR", "")
 configure_xla_cpu(one_device_per_core=False)
 
 import jax  # noqa: E402

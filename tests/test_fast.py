@@ -254,6 +254,58 @@ def test_fusion_without_duplication_changes_speed_not_results(monkeypatch):
         assert ("--xla_disable_hlo_passes=multi_output_fusion" in flags) == want, (arg, switch, flags)
 
 
+#: `configure_xla_cpu()` and (argument "run") a forward batch of the 2-DOF loop (64 members, 0.05 s) in
+#: a fresh process; prints its metrics, the compilation-cache hits and the cache folder as JSON.
+_CACHE_SCRIPT = """
+import json, sys
+import afxntsm_jax as afx
+afx.configure_xla_cpu(one_device_per_core=False)
+import jax, numpy as np
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)  # (this small program compiles fast)
+hits, rms = [], None
+jax.monitoring.register_event_listener(lambda e, **_: hits.append(e) if e.endswith("/cache_hits") else None)
+if sys.argv[1] == "run":
+    p = afx.paper_problem("paper2")
+    inputs = afx.sample_inputs(p.scenarios(), 64, 0)
+    system, q0, dq0 = afx.scenario_systems(inputs, "afxntsm", p.system())
+    rms = np.asarray(afx.simulate_batch(system, q0, dq0, p.options(t1=0.05), system_axis=0).metrics.rms).tolist()
+print(json.dumps({"rms": rms, "hits": len(hits),
+                  "dir": jax.config.jax_compilation_cache_dir}))
+"""
+
+
+def test_compilation_cache_kept_between_processes(tmp_path, monkeypatch):
+    """`configure_xla_cpu` keeps compiled programs in AFXNTSM_CACHE_DIR: a second process finds
+    the batch's program there and computes bitwise the same metrics; an empty AFXNTSM_CACHE_DIR
+    means no cache, and a folder that cannot be made a warning and no cache. Without the variable
+    the folder is $XDG_CACHE_HOME/afxntsm/xla."""
+    import json
+    import subprocess
+    import sys
+
+    from afxntsm_jax._fast import _xla
+
+    def run(cache, what="run"):
+        env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"} | {"AFXNTSM_CACHE_DIR": cache}
+        out = subprocess.run([sys.executable, "-c", _CACHE_SCRIPT, what], env=env, capture_output=True, text=True,
+                             check=True)
+        return json.loads(out.stdout.strip().splitlines()[-1]), out.stderr
+
+    folder = str(tmp_path / "xla")
+    (first, _), (second, _) = run(folder), run(folder)
+    assert first["dir"] == second["dir"] == folder and os.listdir(folder)
+    assert first["hits"] == 0 and second["hits"] >= 1
+    assert second["rms"] == first["rms"] and len(first["rms"]) == 64  # bitwise
+    assert run("", "configure")[0]["dir"] is None
+    (tmp_path / "file").write_text("")
+    bad, err = run(str(tmp_path / "file" / "xla"), "configure")  # (under a file: cannot be made)
+    assert bad["dir"] is None and "no compilation cache: cannot make" in err
+    monkeypatch.delenv("AFXNTSM_CACHE_DIR")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert _xla.cache_dir() == os.path.join(str(tmp_path), "afxntsm", "xla")
+
+
 def test_shared_constants_cotangent_summed_once():
     """A differentiated scalar shared by the batch (a gain), and a vector computed from it, are
     broadcast before a loop that uses them: the reverse loop adds their cotangents up per member and
