@@ -3,8 +3,8 @@ sliding-mode fault-tolerant control (FxNTSM / AFxNTSM), with gain auto-tuning.
 
 float64 is not switched on by importing this package: enable it with
 ``jax.config.update("jax_enable_x64", True)`` (the CLI does). For the CLI's speed in a script
-or notebook, call `configure_xla_cpu()` before the first computation (the XLA CPU flags and
-one device per core).
+or notebook, call `configure_xla_cpu()` before the first computation (the XLA CPU flags, one
+device per core, and compiled programs kept between processes).
 """
 
 from . import _numerics as numerics

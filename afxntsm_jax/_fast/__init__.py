@@ -9,7 +9,8 @@ transformations of their traced programs, without changing what they compute:
   batch vector), for systems of up to `scalarize`'s ``max_ops`` scalar operations;
 - `_elementary`: sin, cos, exp and log as vectorisable polynomials, substituted for XLA's own
   by both transformations;
-- `configure_xla_cpu` (`_xla`): the XLA CPU code-generation flags, set before JAX starts.
+- `configure_xla_cpu` (`_xla`): the XLA CPU code-generation flags, set before JAX starts, and
+  the compilation cache kept between processes.
 
 `batch_vmap` is the one entry point of the simulator (`simulate_batch`); ``jax.vmap`` of the
 same function is the reference it is tested against (tests/test_fast.py).
