@@ -13,8 +13,9 @@ relative, float64), and that the gradient of the scalarised and of the array pro
 
 XLA is configured as the `afxntsm` CLI configures it (`configure_xla_cpu`: `CODEGEN_FLAGS`,
 i.e. 512-bit vectors and each time loop compiled as one kernel, and one XLA device per
-core, so `simulate_batch` shards each chunk over all cores), without its compilation cache
-(every compile time is a cold one); flags already in XLA_FLAGS are kept. NumPy runs single-threaded element-wise ops as a user's script would. The rows
+core, so `simulate_batch` shards each chunk over all cores), but without its compilation cache
+(every compile time is a cold one); flags already in XLA_FLAGS are kept. NumPy runs
+single-threaded element-wise ops as a user's script would. The rows
 ``api_plain_f64_B4096`` and ``api_configured_f64_B4096`` run the README's batch example (4096
 fault times, T = 2 s) as a user's plain script in a fresh process without XLA_FLAGS, without and
 with `afx.configure_xla_cpu()` first (JSON ``api_path``: first-call seconds, devices), the
@@ -341,12 +342,10 @@ def main(argv=None):
         f"compile {f_compiled:.1f} / {g_compiled:.1f} s")
 
     # --- the Python API as a user's script runs it (issue 18 item 5), beside the CLI's configuration ---
-    res["api_path"] = {}
     with tempfile.TemporaryDirectory() as cache:
-        api = {mode: api_path(mode, cache if mode != "plain" else "")
-               for mode in ("plain", "configured", "configured_cached")}
-    for mode, r in api.items():
-        res["api_path"][mode] = r
+        res["api_path"] = {mode: api_path(mode, cache if mode != "plain" else "")
+                           for mode in ("plain", "configured", "configured_cached")}
+    for mode, r in res["api_path"].items():
         sps[f"api_{mode}_f64_B4096"] = r["traj_steps_per_s"]
         log(f"API script ({mode}, README batch example, T = 2 s): {r['devices']} device(s), first call "
             f"{r['first_s']:.1f} s, warm {r['traj_steps_per_s']:.3g} traj-steps/s")

@@ -64,9 +64,9 @@ def _use_cache(path: str) -> None:
 
 def configure_xla_cpu(one_device_per_core: bool = True, duplicate_fusions: bool | None = None, cache: bool = True):
     """Sets `CODEGEN_FLAGS` and, by default, one XLA CPU device per core (so batched
-    commands shard over all of them) in XLA_FLAGS, and keeps compiled programs in `cache_dir()`
-    between processes (``cache=False``: not; JAX's persistent compilation cache: a second run of
-    the same study skips XLA's compilation, e.g. the README's batch example's first call 9.4 → 3.0 s).
+    commands shard over all of them) in XLA_FLAGS. ``cache`` (default): compiled programs kept
+    in `cache_dir()` between processes (JAX's persistent compilation cache), so that a second run
+    of the same study skips XLA's compilation (the README's batch example: first call 6.6 → 3.0 s).
     ``duplicate_fusions=False``: XLA's fusion
     without duplication (`NO_DUPLICATION_EXTRA_OPTIONS`), for a process that runs forward batches
     of the 2-DOF FxNTSM/AFxNTSM loops only (Monte Carlo, settling studies), much slower for
@@ -95,5 +95,6 @@ def configure_xla_cpu(one_device_per_core: bool = True, duplicate_fusions: bool 
         if name not in flags:
             flags += f" --{name}={value}"
     os.environ["XLA_FLAGS"] = flags.strip()
-    if cache and cache_dir():
-        _use_cache(cache_dir())
+    path = cache_dir()
+    if cache and path:
+        _use_cache(path)
