@@ -244,6 +244,7 @@ def test_fusion_without_duplication_changes_speed_not_results(monkeypatch):
         assert dup[name]["status"] == nodup[name]["status"] == [0] * 64
         for key in afx.Metrics._fields:
             assert_allclose(nodup[name][key], dup[name][key], rtol=1e-12, atol=1e-14, err_msg=f"{name} {key}")
+    jax.devices()  # (this process's backend started, whichever tests ran before)
     for arg, switch, want in ((False, "1", True), (None, "0", True), (None, "1", False), (True, "0", False)):
         monkeypatch.setenv("XLA_FLAGS", "")
         monkeypatch.setenv("AFXNTSM_DUPLICATE_FUSIONS", switch)  # the CLI's switch, where the argument is None
