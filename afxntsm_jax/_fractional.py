@@ -42,7 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._checks import array_field, check
-from ._modal import ModalRate, ModalStage, read
+from ._modal import ModalRate, ModalStage, diagonal_rate, read
 
 
 def _count(v) -> int:
@@ -107,7 +107,7 @@ class FractionalOperator(eqx.Module):
 
     def state_derivative(self, x, w):
         """ẋ = A x + B w: ẋ_j = w − ω_j x_j. ``x`` (..., N + 1), ``w`` (...)."""
-        return w[..., None] - jnp.asarray(self.poles(), jnp.result_type(x)) * x
+        return diagonal_rate(w, self.poles(), x)
 
     def integral(self, x, w):
         """D^{α−1} w ≈ C x + d w, shape of ``w``."""

@@ -53,11 +53,15 @@ def is_rate(v) -> bool:
     return isinstance(v, ModalRate)
 
 
+def diagonal_rate(w, omega, x):
+    """ẋ = w − ω ⊙ x as an array: ``w`` (...), ``omega`` (N + 1,) constants, ``x`` (..., N + 1)."""
+    return w[..., None] - jnp.asarray(np.asarray(omega), jnp.result_type(x)) * x
+
+
 def materialise(dz, z):
     """``dz`` with each `ModalRate` replaced by the array w − ω ⊙ x (x its state in ``z``)."""
-    def f(r, x):
-        return r.w[..., None] - jnp.asarray(np.asarray(r.omega), x.dtype) * x if is_rate(r) else r
-    return jax.tree_util.tree_map(f, dz, z, is_leaf=is_rate)
+    return jax.tree_util.tree_map(lambda r, x: diagonal_rate(r.w, r.omega, x) if is_rate(r) else r, dz, z,
+                                  is_leaf=is_rate)
 
 
 @functools.lru_cache(maxsize=64)

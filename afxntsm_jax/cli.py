@@ -9,6 +9,7 @@ import argparse
 import importlib
 import os
 import sys
+import warnings
 
 from ._fast import CODEGEN_FLAGS, configure_xla_cpu  # noqa: F401  (re-exported: benchmarks, tests)
 
@@ -39,8 +40,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run() -> int:
-    """The console script: `configure_xla_cpu`, then `main`."""
-    configure_xla_cpu()
+    """The console script: `configure_xla_cpu` (its warnings as one line each), then `main`."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        configure_xla_cpu()
+    for w in caught:
+        print(f"afxntsm: warning: {w.message}", file=sys.stderr)
     return main()
 
 

@@ -302,6 +302,12 @@ def test_compilation_cache_kept_between_processes(tmp_path, monkeypatch):
     (tmp_path / "file").write_text("")
     bad, err = run(str(tmp_path / "file" / "xla"), "configure")  # (under a file: cannot be made)
     assert bad["dir"] is None and "no compilation cache: cannot make" in err
+    env = dict(os.environ, AFXNTSM_CACHE_DIR=str(tmp_path / "file" / "xla"))  # the CLI: one line, and it runs
+    cli = subprocess.run([sys.executable, "-c", "from afxntsm_jax.cli import run; raise SystemExit(run())", "bounds",
+                          "--case", "paper2"], env=env, capture_output=True, text=True)
+    assert cli.returncode == 0 and "T1" in cli.stdout
+    assert [ln for ln in cli.stderr.splitlines() if "cache" in ln] == [
+        f"afxntsm: warning: no compilation cache: cannot make {tmp_path / 'file' / 'xla'} (Not a directory)"]
     monkeypatch.delenv("AFXNTSM_CACHE_DIR")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     assert _xla.cache_dir() == os.path.join(str(tmp_path), "afxntsm", "xla")
