@@ -7,7 +7,10 @@ the RNEA of the arm. Differentiating the identity ID(p, q, q̇, FD(p, q, q̇, τ
 
 (Carpentier & Mansard, "Analytical derivatives of rigid body dynamics algorithms", RSS 2018):
 one tangent RNEA and one more solve with M, instead of differentiating the CRBA and the
-factorisation of M. The identity holds for physical parameters (a symmetric inertia: a
+factorisation of M. Where only the joint states carry tangents, an arm's ``inverse_dynamics_jvp``
+(`RigidBodyArm`: the tangent RNEA in closed form, no derivative of the poses) gives that tangent,
+and the arm's own ``inverse_dynamics`` differentiates by the same rule (`jvp_in_moving`,
+`joint_tangents` decide). The identity holds for physical parameters (a symmetric inertia: a
 non-symmetric one makes M(q) differ from ∂ID/∂q̈). The rule is a `jax.custom_jvp`, so forward
 and reverse mode both use it, and only the inputs that carry a tangent are differentiated
 (symbolic zeros).
@@ -49,23 +52,43 @@ def forward_dynamics(arm, q, dq, tau):
     return M_and_ddq(arm, q, dq, tau)[1]
 
 
+def _is_zero(t):
+    return isinstance(t, SymbolicZero)
+
+
+def jvp_in_moving(fn, primals, tangents):
+    """``jax.jvp(fn, primals, tangents)`` in the leaves whose tangents are not symbolic zeros only
+    (the others held fixed): (fn(*primals), its tangent)."""
+    leaves, treedef = jax.tree_util.tree_flatten(primals)
+    dleaves = jax.tree_util.tree_leaves(tangents, is_leaf=_is_zero)
+    moving = [i for i, t in enumerate(dleaves) if not _is_zero(t)]
+
+    def f(*values):
+        full = list(leaves)
+        for i, v in zip(moving, values):
+            full[i] = v
+        return fn(*jax.tree_util.tree_unflatten(treedef, full))
+
+    return jax.jvp(f, [leaves[i] for i in moving], [dleaves[i] for i in moving])
+
+
+def joint_tangents(arm_tangent, *state_tangents):
+    """The state tangents (None for a symbolic zero) when the arm's parameters carry none (so a
+    closed-form rule in the joint states applies), else None."""
+    if not all(map(_is_zero, jax.tree_util.tree_leaves(arm_tangent, is_leaf=_is_zero))):
+        return None
+    return tuple(None if _is_zero(t) else t for t in state_tangents)
+
+
 def _jvp(primals, tangents):
     arm, q, dq, tau = primals
     M, ddq = (checkpoint_name(x, name) for x, name in zip(M_and_ddq(*primals), SAVED))
-    leaves, treedef = jax.tree_util.tree_flatten((arm, q, dq))
-    dleaves = jax.tree_util.tree_leaves(tangents[:3], is_leaf=lambda t: isinstance(t, SymbolicZero))
-    moving = [i for i, t in enumerate(dleaves) if not isinstance(t, SymbolicZero)]
-    rhs = jnp.zeros_like(ddq) if isinstance(tangents[3], SymbolicZero) else tangents[3]
-    if moving:
-        def inverse_dynamics(*values):  # ID(p, q, q̇, q̈) in the moving leaves, at the computed q̈
-            full = list(leaves)
-            for i, v in zip(moving, values):
-                full[i] = v
-            a, q_, dq_ = jax.tree_util.tree_unflatten(treedef, full)
-            return a.inverse_dynamics(q_, dq_, ddq)
-
-        _, dID = jax.jvp(inverse_dynamics, [leaves[i] for i in moving], [dleaves[i] for i in moving])
-        rhs = rhs - dID
+    rhs = jnp.zeros_like(ddq) if _is_zero(tangents[3]) else tangents[3]
+    joints = joint_tangents(*tangents[:3])
+    if joints is not None and any(t is not None for t in joints) and hasattr(arm, "inverse_dynamics_jvp"):
+        rhs = rhs - arm.inverse_dynamics_jvp(q, dq, ddq, *joints)[1]
+    elif joints is None or any(t is not None for t in joints):
+        rhs = rhs - jvp_in_moving(lambda a, q_, dq_: a.inverse_dynamics(q_, dq_, ddq), (arm, q, dq), tangents[:3])[1]
     return ddq, _solve(M, rhs)
 
 

@@ -55,7 +55,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._checks import check, is_concrete
-from ._dynamics import forward_dynamics
+from ._dynamics import forward_dynamics, joint_tangents, jvp_in_moving
 from ._numerics import reverse_cumsum
 
 JOINT_TYPES = ("revolute", "prismatic")
@@ -268,6 +268,43 @@ class RigidBodyArm(eqx.Module):
             f = (f[0] + fc[0], f[1] + fc[1])
         return _dot6(S, (_cumsum(f[0], reverse=True), _cumsum(f[1], reverse=True)))
 
+    def inverse_dynamics_jvp(self, q, dq, ddq, tq=None, tdq=None, tddq=None):
+        """(τ, δτ): τ = ID(q, q̇, q̈) and its tangent for joint tangents δq = ``tq``, δq̇ = ``tdq``,
+        δq̈ = ``tddq`` (None: zero), the arm's parameters fixed, in closed form over the chain (no
+        derivative of the poses).
+
+        Moving joint j by δqⱼ turns every body k ≥ j about Sⱼ, so each base-frame quantity of body i
+        moves with the virtual velocity δVᵢ = Σ_{j≤i} Sⱼ δqⱼ: δSᵢ = δVᵢ × Sᵢ and δÎᵢ = δVᵢ ×* Îᵢ − Îᵢ δVᵢ×
+        (Featherstone 2008, §2.x: the rate of a moving frame's quantities). Then, from the
+        recursions of `_rnea` (δa₀ = 0: gravity is fixed in the base),
+        δvᵢ = Σ_{j≤i} (δSⱼ q̇ⱼ + Sⱼ δq̇ⱼ), δaᵢ = Σ_{j≤i} (δSⱼ q̈ⱼ + Sⱼ δq̈ⱼ + δvⱼ × Sⱼ q̇ⱼ + vⱼ × (δSⱼ q̇ⱼ + Sⱼ δq̇ⱼ)),
+        δfᵢ = δVᵢ ×* Îᵢaᵢ + Îᵢ(δaᵢ − δVᵢ × aᵢ) + δvᵢ ×* Îᵢvᵢ + vᵢ ×* (δVᵢ ×* Îᵢvᵢ + Îᵢ(δvᵢ − δVᵢ × vᵢ)),
+        δτᵢ = δSᵢ · Fᵢ + Sᵢ · Σ_{k≥i} δfₖ. Linear in the tangents with the primal quantities as its
+        coefficients, so reverse mode transposes this O(n) program instead of the pose composition
+        (`inverse_dynamics` and `forward_dynamics` use it when the parameters carry no tangent)."""
+        S, inertia = self._spatial(q)
+        times = lambda x: _inertia_times(inertia, x)  # noqa: E731
+        add = lambda a, b: (a[0] + b[0], a[1] + b[1])  # noqa: E731
+        sub = lambda a, b: (a[0] - b[0], a[1] - b[1])  # noqa: E731
+        scale = lambda m, x: (m[0] * x[..., None], m[1] * x[..., None])  # noqa: E731
+        cum = lambda m, reverse=False: (_cumsum(m[0], reverse), _cumsum(m[1], reverse))  # noqa: E731
+        vJ = scale(S, dq)
+        v = cum(vJ)
+        a = (jnp.zeros(S[0].shape), jnp.zeros(S[0].shape) - self.g[..., None, :])  # (as `_rnea` sums)
+        a = add(add(a, cum(_crm(v, vJ))), cum(scale(S, ddq)))
+        Ia, Iv = times(a), times(v)
+        F = cum(add(Ia, _crf(v, Iv)), reverse=True)
+        zero = (jnp.zeros(S[0].shape), jnp.zeros(S[0].shape))
+        dV = cum(scale(S, tq)) if tq is not None else zero
+        dS = _crm(dV, S)
+        dvJ = add(scale(dS, dq), scale(S, tdq) if tdq is not None else zero)
+        dv = cum(dvJ)
+        daJ = add(scale(dS, ddq), add(_crm(dv, vJ), _crm(v, dvJ)))
+        da = cum(add(daJ, scale(S, tddq)) if tddq is not None else daJ)
+        dIv = add(_crf(dV, Iv), times(sub(dv, _crm(dV, v))))
+        df = add(add(_crf(dV, Ia), times(sub(da, _crm(dV, a)))), add(_crf(dv, Iv), _crf(v, dIv)))
+        return _dot6(S, F), _dot6(dS, F) + _dot6(S, cum(df, reverse=True))
+
     def _crba(self, q):
         """Composite-rigid-body algorithm (Featherstone 2008, Table 6.2) in base coordinates:
         composite inertias Îᶜᵢ = Σ_{k≥i} Îₖ, Fᵢ = Îᶜᵢ Sᵢ, M_ij = M_ji = Sⱼ · Fᵢ for j ≤ i."""
@@ -304,8 +341,11 @@ class RigidBodyArm(eqx.Module):
         return self._rnea(q, None, None, gravity=True)
 
     def inverse_dynamics(self, q, dq, ddq):
-        """τ = M(q) q̈ + C(q, q̇) q̇ + G(q) by RNEA, shape (..., n) (q̈ = None: zero)."""
-        return self._rnea(q, dq, ddq, gravity=True)
+        """τ = M(q) q̈ + C(q, q̇) q̇ + G(q) by RNEA, shape (..., n) (q̈ = None: zero); differentiated
+        in closed form (`inverse_dynamics_jvp`) where the arm's parameters carry no tangent."""
+        if dq is None or ddq is None:
+            return self._rnea(q, dq, ddq, gravity=True)
+        return _inverse_dynamics(self, q, dq, ddq)
 
     def forward_dynamics(self, q, dq, tau):
         """q̈ = M(q)⁻¹ (τ − C(q, q̇) q̇ − G(q)) (eq. 1; CRBA, RNEA, then an LDLᵀ solve), shape (..., n);
@@ -328,3 +368,20 @@ class RigidBodyArm(eqx.Module):
     def energy(self, q, dq):
         """Total energy T + P, J."""
         return self.kinetic_energy(q, dq) + self.potential_energy(q)
+
+
+@jax.custom_jvp
+def _inverse_dynamics(arm, q, dq, ddq):
+    """`RigidBodyArm.inverse_dynamics` with q̇ and q̈ given, differentiated by `_inverse_dynamics_jvp`."""
+    return arm._rnea(q, dq, ddq, gravity=True)
+
+
+def _inverse_dynamics_jvp(primals, tangents):
+    arm, q, dq, ddq = primals
+    joints = joint_tangents(*tangents)
+    if joints is None:  # the parameters move: autodiff of the RNEA
+        return jvp_in_moving(lambda a, q_, dq_, ddq_: a._rnea(q_, dq_, ddq_, gravity=True), primals, tangents)
+    return arm.inverse_dynamics_jvp(q, dq, ddq, *joints)
+
+
+_inverse_dynamics.defjvp(_inverse_dynamics_jvp, symbolic_zeros=True)

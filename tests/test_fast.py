@@ -121,6 +121,37 @@ def test_private_hooks_named():
     assert len(seen) == 2 and all(issubclass(t, (JVPTracer, LinearizeTracer)) for t in seen)
 
 
+def test_custom_jvp_rule_gets_symbolic_zeros():
+    """A custom JVP rule inside `batch_minor_vmap` is told which tangents are zero (symbolic zeros), so
+    a rule can take a cheaper branch for them: the rigid-body rules' closed forms in the joint states
+    apply only when the arm's parameters carry no tangent. Values and tangents as `jax.vmap`'s."""
+    from jax.custom_derivatives import SymbolicZero
+
+    seen = []
+
+    @jax.custom_jvp
+    def g(p, x):
+        return jnp.sin(p * x)
+
+    def g_jvp(primals, tangents):
+        (p, x), (dp, dx) = primals, tangents
+        seen.append((isinstance(dp, SymbolicZero), isinstance(dx, SymbolicZero)))
+        out = jnp.cos(p * x) * (0.0 if isinstance(dx, SymbolicZero) else p * dx)
+        return jnp.sin(p * x), out + (0.0 if isinstance(dp, SymbolicZero) else jnp.cos(p * x) * x * dp)
+
+    g.defjvp(g_jvp, symbolic_zeros=True)
+    p, xs = jnp.asarray(1.3), jnp.linspace(-1.0, 1.0, 6)
+    for vm in (batch_minor_vmap, jax.vmap):
+        seen.clear()
+        got = jax.jvp(lambda x: vm(g, (None, 0))(p, x), (xs,), (jnp.ones(6),))
+        assert seen and all(s == (True, False) for s in seen), (vm, seen)  # p's tangent a symbolic zero
+        assert_allclose(got[1], jnp.cos(p * xs) * p, rtol=1e-13, atol=1e-15)
+        seen.clear()
+        grad = jax.grad(lambda x: jnp.sum(vm(g, (None, 0))(p, x)))(xs)
+        assert seen and all(s == (True, False) for s in seen), (vm, seen)
+        assert_allclose(grad, jnp.cos(p * xs) * p, rtol=1e-13, atol=1e-15)
+
+
 def test_equal_leaves_passed_once():
     """The true arm and the nominal model of a URDF problem share their kinematic arrays, alone and
     in a batch of scenarios."""

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 from jax._src.interpreters.ad import JVPTracer, LinearizeTracer  # (private: tests/test_fast.py names them)
+from jax.custom_derivatives import SymbolicZero
 from jax.extend import core
 
 from . import _primitives as P
@@ -347,16 +348,18 @@ def _custom_jvp_call(eqn, ins, B):
     def f(*xs):
         return batched(_eval(call.jaxpr, call.consts, _mark(xs, flags), B), out_shapes)
 
-    @f.defjvp
-    def f_jvp(primals, tangents):
-        jvp_jaxpr, consts, out_zeros = jvp_fun.call_wrapped(*[False] * (len(ins) - nc))
-        args = _mark(primals[nc:], flags[nc:]) + _mark(tangents[nc:], flags[nc:])
+    def f_jvp(primals, tangents):  # the rule's program for the nonzero tangents only (symbolic zeros)
+        zeros = [isinstance(t, SymbolicZero) for t in tangents[nc:]]
+        jvp_jaxpr, consts, out_zeros = jvp_fun.call_wrapped(*zeros)
+        moving = [i for i, z in enumerate(zeros, nc) if not z]
+        args = _mark(primals[nc:], flags[nc:]) + _mark([tangents[i] for i in moving], [flags[i] for i in moving])
         outs = _eval(jvp_jaxpr, consts, args, B)
         primal, nonzero = batched(outs[:len(out_zeros)], out_shapes), iter(outs[len(out_zeros):])
         tangent = [jnp.zeros_like(o) if z else _to_batched(next(nonzero), s, B)
                    for o, z, s in zip(primal, out_zeros, out_shapes)]
         return primal, tangent
 
+    f.defjvp(f_jvp, symbolic_zeros=True)
     return [_Batched(o) for o in f(*xs)]
 
 
