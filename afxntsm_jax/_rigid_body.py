@@ -275,8 +275,8 @@ class RigidBodyArm(eqx.Module):
 
         Moving joint j by δqⱼ turns every body k ≥ j about Sⱼ, so each base-frame quantity of body i
         moves with the virtual velocity δVᵢ = Σ_{j≤i} Sⱼ δqⱼ: δSᵢ = δVᵢ × Sᵢ and δÎᵢ = δVᵢ ×* Îᵢ − Îᵢ δVᵢ×
-        (Featherstone 2008, §2.x: the rate of a moving frame's quantities). Then, from the
-        recursions of `_rnea` (δa₀ = 0: gravity is fixed in the base),
+        (Featherstone 2008, ch. 2: a quantity fixed in a body moving at v̂ changes at v̂ × ·, an inertia
+        at v̂ ×* Î − Î v̂ ×). Then, from the recursions of `_rnea` (δa₀ = 0: gravity is fixed in the base),
         δvᵢ = Σ_{j≤i} (δSⱼ q̇ⱼ + Sⱼ δq̇ⱼ), δaᵢ = Σ_{j≤i} (δSⱼ q̈ⱼ + Sⱼ δq̈ⱼ + δvⱼ × Sⱼ q̇ⱼ + vⱼ × (δSⱼ q̇ⱼ + Sⱼ δq̇ⱼ)),
         δfᵢ = δVᵢ ×* Îᵢaᵢ + Îᵢ(δaᵢ − δVᵢ × aᵢ) + δvᵢ ×* Îᵢvᵢ + vᵢ ×* (δVᵢ ×* Îᵢvᵢ + Îᵢ(δvᵢ − δVᵢ × vᵢ)),
         δτᵢ = δSᵢ · Fᵢ + Sᵢ · Σ_{k≥i} δfₖ. Linear in the tangents with the primal quantities as its
