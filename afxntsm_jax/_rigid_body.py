@@ -365,4 +365,3 @@ class RigidBodyArm(eqx.Module):
     def energy(self, q, dq):
         """Total energy T + P, J."""
         return self.kinetic_energy(q, dq) + self.potential_energy(q)
-

@@ -123,8 +123,8 @@ def test_private_hooks_named():
 
 def test_custom_jvp_rule_gets_symbolic_zeros():
     """A custom JVP rule inside `batch_minor_vmap` is told which tangents are zero (symbolic zeros), so
-    a rule can take a cheaper branch for them: the rigid-body rules' closed forms in the joint states
-    apply only when the arm's parameters carry no tangent. Values and tangents as `jax.vmap`'s."""
+    a rule can take a cheaper branch for them: the forward-dynamics rule's closed form in the joint
+    states applies only when the arm's parameters carry no tangent. Values and tangents as `jax.vmap`'s."""
     from jax.custom_derivatives import SymbolicZero
 
     seen = []
