@@ -7,10 +7,10 @@ the RNEA of the arm. Differentiating the identity ID(p, q, q̇, FD(p, q, q̇, τ
 
 (Carpentier & Mansard, "Analytical derivatives of rigid body dynamics algorithms", RSS 2018):
 one tangent RNEA and one more solve with M, instead of differentiating the CRBA and the
-factorisation of M. Where only the joint states carry tangents (`joint_tangents`), an arm's
-``inverse_dynamics_jvp`` (`RigidBodyArm`: the tangent RNEA in closed form, no derivative of the
-poses) gives that tangent; otherwise autodiff of ``inverse_dynamics`` in the moving leaves
-(`jvp_in_moving`). The identity holds for physical parameters (a symmetric inertia: a
+factorisation of M. Where only the joint states carry tangents, an arm's ``inverse_dynamics_jvp``
+(`RigidBodyArm`: the tangent RNEA in closed form, no derivative of the poses) gives that tangent,
+and the arm's own ``inverse_dynamics`` differentiates by the same rule (`jvp_in_moving`,
+`joint_tangents` decide). The identity holds for physical parameters (a symmetric inertia: a
 non-symmetric one makes M(q) differ from ∂ID/∂q̈). The rule is a `jax.custom_jvp`, so forward
 and reverse mode both use it, and only the inputs that carry a tangent are differentiated
 (symbolic zeros).

@@ -55,7 +55,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._checks import check, is_concrete
-from ._dynamics import forward_dynamics
+from ._dynamics import forward_dynamics, joint_tangents, jvp_in_moving
 from ._numerics import reverse_cumsum
 
 JOINT_TYPES = ("revolute", "prismatic")
@@ -281,7 +281,7 @@ class RigidBodyArm(eqx.Module):
         δfᵢ = δVᵢ ×* Îᵢaᵢ + Îᵢ(δaᵢ − δVᵢ × aᵢ) + δvᵢ ×* Îᵢvᵢ + vᵢ ×* (δVᵢ ×* Îᵢvᵢ + Îᵢ(δvᵢ − δVᵢ × vᵢ)),
         δτᵢ = δSᵢ · Fᵢ + Sᵢ · Σ_{k≥i} δfₖ. Linear in the tangents with the primal quantities as its
         coefficients, so reverse mode transposes this O(n) program instead of the pose composition
-        (the rule of `forward_dynamics` uses it when the parameters carry no tangent)."""
+        (`inverse_dynamics` and `forward_dynamics` use it when the parameters carry no tangent)."""
         S, inertia = self._spatial(q)
         times = lambda x: _inertia_times(inertia, x)  # noqa: E731
         add = lambda a, b: (a[0] + b[0], a[1] + b[1])  # noqa: E731
@@ -341,8 +341,11 @@ class RigidBodyArm(eqx.Module):
         return self._rnea(q, None, None, gravity=True)
 
     def inverse_dynamics(self, q, dq, ddq):
-        """τ = M(q) q̈ + C(q, q̇) q̇ + G(q) by RNEA, shape (..., n) (q̈ = None: zero)."""
-        return self._rnea(q, dq, ddq, gravity=True)
+        """τ = M(q) q̈ + C(q, q̇) q̇ + G(q) by RNEA, shape (..., n) (q̈ = None: zero); differentiated
+        in closed form (`inverse_dynamics_jvp`) where the arm's parameters carry no tangent."""
+        if dq is None or ddq is None:
+            return self._rnea(q, dq, ddq, gravity=True)
+        return _inverse_dynamics(self, q, dq, ddq)
 
     def forward_dynamics(self, q, dq, tau):
         """q̈ = M(q)⁻¹ (τ − C(q, q̇) q̇ − G(q)) (eq. 1; CRBA, RNEA, then an LDLᵀ solve), shape (..., n);
@@ -365,3 +368,20 @@ class RigidBodyArm(eqx.Module):
     def energy(self, q, dq):
         """Total energy T + P, J."""
         return self.kinetic_energy(q, dq) + self.potential_energy(q)
+
+
+@jax.custom_jvp
+def _inverse_dynamics(arm, q, dq, ddq):
+    """`RigidBodyArm.inverse_dynamics` with q̇ and q̈ given, differentiated by `_inverse_dynamics_jvp`."""
+    return arm._rnea(q, dq, ddq, gravity=True)
+
+
+def _inverse_dynamics_jvp(primals, tangents):
+    arm, q, dq, ddq = primals
+    joints = joint_tangents(*tangents)
+    if joints is None:  # the parameters move: autodiff of the RNEA
+        return jvp_in_moving(lambda a, q_, dq_, ddq_: a._rnea(q_, dq_, ddq_, gravity=True), primals, tangents)
+    return arm.inverse_dynamics_jvp(q, dq, ddq, *joints)
+
+
+_inverse_dynamics.defjvp(_inverse_dynamics_jvp, symbolic_zeros=True)

@@ -118,15 +118,33 @@ def test_leading_axes_and_batch_minor():
     close((symmetric(got[0]), got[1]), (symmetric(want[0]), want[1]))
 
 
+def rnea(arm, q, dq, ddq):
+    """The RNEA, differentiated by autodiff (no rule)."""
+    return arm._rnea(q, dq, ddq, gravity=True)
+
+
 @pytest.mark.parametrize("name", ["ur5", "chain"])
-def test_inverse_dynamics_tangent_in_closed_form(name):
-    """`RigidBodyArm.inverse_dynamics_jvp` (the tangent RNEA of the forward-dynamics rule when only the
-    joint states move) against autodiff of the RNEA, with every joint tangent and with some of them
-    zero (None): τ and δτ to 1e-10 of their largest entries."""
+def test_inverse_dynamics_rule_equals_autodiff(name):
+    """The closed-form tangent of ID (`RigidBodyArm.inverse_dynamics_jvp`: the joint states move, the
+    parameters do not) and its autodiff fallback (the parameters move too) against autodiff of the
+    RNEA: value, gradient in every input, jvp in each input alone and in all, jacfwd in q (1e-10)."""
     arm = ARMS[name]
     rng = np.random.default_rng(17)
-    q, dq, ddq, *tangents = (jnp.asarray(rng.uniform(-1.5, 1.5, arm.n)) for _ in range(6))
-    rnea = lambda *x: arm._rnea(*x, gravity=True)  # noqa: E731
-    for ts in (tangents, (tangents[0], None, None), (None, tangents[1], None), (None, None, tangents[2])):
-        want = jax.jvp(rnea, (q, dq, ddq), tuple(jnp.zeros(arm.n) if t is None else t for t in ts))
-        close(arm.inverse_dynamics_jvp(q, dq, ddq, *ts), want)
+    primals = (arm, *(jnp.asarray(rng.uniform(-1.5, 1.5, arm.n)) for _ in range(3)))
+    tangents = [jax.tree_util.tree_map(lambda x: jnp.asarray(rng.normal(size=np.shape(x))), v) for v in primals]
+    tangents = (symmetric(tangents[0]), *tangents[1:])
+    got = derivatives(lambda a, q, dq, ddq: a.inverse_dynamics(q, dq, ddq), primals, tangents)
+    want = derivatives(rnea, primals, tangents)
+    (value, grad, jvps, jac), (value0, grad0, jvps0, jac0) = got, want
+    close(value, value0)
+    close((symmetric(grad[0]),) + grad[1:], (symmetric(grad0[0]),) + grad0[1:])
+    close(jvps, jvps0)
+    close(jac, jac0)
+    # the closed form itself, with every joint tangent and with some of them zero (None)
+    q, dq, ddq = primals[1:]
+    for ts in (tangents[1:], (tangents[1], None, None), (None, tangents[2], None), (None, None, tangents[3])):
+        want_t = jax.jvp(lambda *x: rnea(arm, *x), (q, dq, ddq), tuple(jnp.zeros(arm.n) if t is None else t for t in ts))[1]
+        close(arm.inverse_dynamics_jvp(q, dq, ddq, *ts), (value0, want_t))
+    # and `inverse_dynamics` differentiates by it (the same operations, so the same bits) when only q moves
+    jv = jax.jvp(lambda q_: arm.inverse_dynamics(q_, dq, ddq), (q,), (tangents[1],))[1]
+    np.testing.assert_array_equal(np.asarray(jv), np.asarray(arm.inverse_dynamics_jvp(q, dq, ddq, tangents[1])[1]))

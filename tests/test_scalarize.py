@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from afxntsm_jax._fast._elementary import exp, sincos
-from afxntsm_jax._fast._scalarize import scalarize, split_entries
+from afxntsm_jax._fast._scalarize import scalar_op_count, scalarize, split_entries
 
 from conftest import assert_allclose
 
@@ -148,3 +148,22 @@ def test_long_contractions_stay_array_products():
     loss = lambda h: lambda *a: jnp.sum(h(*a)[0] ** 2) + jnp.sum(h(*a)[1])  # noqa: E731
     for a, b in zip(jax.grad(loss(scalarize(g)), argnums=(0, 1))(*args), jax.grad(loss(g), argnums=(0, 1))(*args)):
         assert_allclose(a, b, rtol=1e-14, atol=1e-15)
+
+
+def test_op_count_looks_inside_custom_jvp():
+    """A custom JVP's primal counts as what it emits (before: as its outputs only, so a rigid-body
+    step wrapped in custom-JVP functions counted 4 495 operations instead of 926 499 and was
+    scalarised, its compile then running for over 5 minutes): the same count with or without the
+    rule, and ``scalarize`` falls back to ``otherwise`` above ``max_ops`` either way."""
+    def body(A):
+        return jnp.tanh(A @ A @ A).sum(axis=0)
+
+    wrapped = jax.custom_jvp(body)
+    wrapped.defjvp(lambda p, t: jax.jvp(body, p, t))
+    A = jnp.ones((12, 12))
+    plain_n, rule_n = (scalar_op_count(jax.make_jaxpr(g)(A).jaxpr) for g in (body, wrapped))
+    assert rule_n == plain_n > 2 * 12 ** 3
+    fell_back = []
+    otherwise = lambda A: fell_back.append(1) or body(A)  # noqa: E731
+    np.testing.assert_array_equal(scalarize(wrapped, max_ops=1000, otherwise=otherwise)(A), body(A))
+    assert fell_back == [1]

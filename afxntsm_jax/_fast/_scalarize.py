@@ -304,8 +304,8 @@ def _eval(jaxpr, consts, args, memo=None):
 def scalar_op_count(jaxpr) -> int:
     """The number of scalar operations `scalarize` would emit for ``jaxpr``."""
     n = 0
-    for eqn in jaxpr.eqns:
-        inner = _inner_jaxpr(eqn) if eqn.primitive in _INLINE else None
+    for eqn in jaxpr.eqns:  # a custom JVP counts as its primal (it is emitted inline too)
+        inner = _inner_jaxpr(eqn) if eqn.primitive in _INLINE or eqn.primitive is P.CUSTOM_JVP else None
         if inner is not None:
             n += scalar_op_count(inner[0])
             continue
