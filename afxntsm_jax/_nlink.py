@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._checks import array_field, check, positive
-from ._dynamics import M_and_ddq
+from ._dynamics import forward_dynamics
 from ._numerics import reverse_cumsum
 
 _PER_LINK = ("m", "l", "r", "J")
@@ -180,12 +180,9 @@ class NLinkArm(eqx.Module):
         return self._rnea(q, dq, ddq)
 
     def forward_dynamics(self, q, dq, tau):
-        """q̈ = M(q)⁻¹ (τ − C(q, q̇) q̇ − G(q)) (eq. 1; CRBA, RNEA, an LDLᵀ solve), shape (..., n).
-
-        Differentiated by autodiff, not by the rule of `afxntsm_jax._dynamics`: inside the
-        batch-minor program its custom JVP made the 6-link forward compile in 41–44 s instead of
-        8 s (B = 4096; the URDF arm's compile is unaffected; the cause is not yet found)."""
-        return M_and_ddq(self, q, dq, tau)[1]
+        """q̈ = M(q)⁻¹ (τ − C(q, q̇) q̇ − G(q)) (eq. 1; CRBA, RNEA, an LDLᵀ solve), shape (..., n),
+        differentiated by the rule of `afxntsm_jax._dynamics`."""
+        return forward_dynamics(self, q, dq, tau)
 
 
 #: Link parameters of the §6 arm: link 1 and link 2 (true masses).
