@@ -133,6 +133,6 @@ def run(args):
             for name, h in res["heldout"].items():
                 print(f"held-out {name:12s} RMS {h['rms_mean']:.5f} rad, energy {h['energy_mean']:.1f}, "
                       f"saturated {100 * h['saturated_mean']:.2f} % of T, J {h['loss']:.4f}, failed {h['n_failed']}, "
-                      f"{h['n_simulations']} trajectories")
+                      f"after {h['n_simulations']} training simulations")
     sys.stderr.flush()
     return 0
