@@ -111,3 +111,15 @@ def test_case1_has_no_fault_and_fixed_xi(capsys):
     assert code == 0 and obj["problem"]["controller"]["name"] == "fxntsm" and obj["problem"]["fault"] == []
     assert obj["xi_hat_final"] == [1.0, 0.5, 0.1]
     assert obj["post_fault_rms"] == [None, None]  # no fault within the horizon
+
+
+@pytest.mark.parametrize("command", ["montecarlo", "tune"])
+def test_progress_bar_off_by_either_spelling(command):
+    """``--quiet`` and ``--no-progress`` both turn the progress bar off, in every command that has one."""
+    from afxntsm_jax import cli
+
+    parser, base = cli.build_parser(), [command, "--out", "unused"]
+    off = lambda args: vars(args).get("quiet", vars(args).get("no_progress"))  # noqa: E731
+    assert off(parser.parse_args(base)) is False
+    for flag in ("--quiet", "--no-progress"):
+        assert off(parser.parse_args(base + [flag])) is True, (command, flag)

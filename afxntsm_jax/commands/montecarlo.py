@@ -74,7 +74,7 @@ def add_parser(sub):
     p.add_argument("--dtype", choices=("float64", "float32"), help="floating point type (default float64)")
     add_set_option(p)
     p.add_argument("--no-figures", action="store_true", help="do not draw cdf.png and hist.png")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--no-progress", "--quiet", action="store_true", help="no progress bar on stderr")
     g = p.add_argument_group("multi-process runs (jax.distributed; DIR must be shared)")
     g.add_argument("--distributed", action="store_true",
                    help="call jax.distributed.initialize() with cluster auto-detection (SLURM, Open MPI, ...)")

@@ -82,7 +82,7 @@ def add_parser(sub):
                    help="training: margin on the time saturated, in standard errors of its mean paired difference "
                    f"from the starting gains' over the training batch (default {d.weights.saturation_z:g}; 0: none)")
     p.add_argument("--no-eval", action="store_true", help="train only: no baseline, no held-out evaluation")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", "--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     add_problem_options(p, case_default="none: the Case-2 set-up with the spreads above")
     p.set_defaults(run=run)
