@@ -353,8 +353,8 @@ def scalarize(f, max_ops: int = 12_000, otherwise=None):
     (The RK4 step of the two-link FxNTSM/AFxNTSM loop with its metrics is ≈ 7 800
     operations; AFONTSM's, with 46 fractional states and its filter weights computed once per
     rollout (`AbstractController.prepared`), ≈ 6 300; three links ≈ 27 000.)
-    Custom derivative rules inside ``f`` are inlined (their primal is
-    differentiated), so ``f`` should be differentiable by construction.
+    A custom JVP inside ``f`` keeps its rule (`_custom_jvp_call`) and counts towards ``max_ops`` as
+    its primal does; a custom VJP is inlined (its primal differentiated).
     """
 
     @functools.wraps(f)
