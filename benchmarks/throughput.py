@@ -352,20 +352,26 @@ def main(argv=None):
     _, system, q0s = next(w for w in robot_workloads(64) if w[0] == "urdf6")
     o = dataclasses.replace(opts, t1=min(t1, 1.0))
 
-    def urdf_loss(gains):
+    def urdf_loss(gains, vmap=batch_vmap):
         s = eqx.tree_at(lambda s: tuple(getattr(s.controller, k) for k in names), system,
                         tuple(jnp.broadcast_to(g, (64,)) for g in gains))
-        m, _, _ = batch_vmap(lambda s, q: afx.rollout(s, q, jnp.zeros_like(q), o))(s, q0s)
+        m, _, _ = vmap(lambda s, q: afx.rollout(s, q, jnp.zeros_like(q), o))(s, q0s)
         return jnp.mean(m.rms)
 
     ugains = [jnp.asarray(getattr(system.controller, k)[0]) for k in names]
     fwd, grad = jax.jit(urdf_loss), jax.jit(jax.grad(urdf_loss))
     _, f_warm, _, f_compiled = timed(lambda: jax.block_until_ready(fwd(ugains)), repeat=3)
-    _, g_warm, _, g_compiled = timed(lambda: jax.block_until_ready(grad(ugains)), repeat=3)
+    _, g_warm, g, g_compiled = timed(lambda: jax.block_until_ready(grad(ugains)), repeat=3)
+    g_vmap = jax.jit(jax.grad(lambda gains: urdf_loss(gains, jax.vmap)))(ugains)  # the batch-major program
     res["grad_over_forward_urdf6"] = g_warm / f_warm
+    g, g_vmap = np.asarray(g), np.asarray(g_vmap)
+    res["grad_agreement_urdf6"] = float(np.max(np.abs(g - g_vmap)) / np.max(np.abs(g_vmap)))
+    if res["grad_agreement_urdf6"] > 1e-8:
+        raise SystemExit(f"the batch-minor and jax.vmap UR5 gradients disagree: {res['grad_agreement_urdf6']:.2e}")
     compile_s["grad_urdf6"] = g_compiled
     log(f"grad B=64 urdf6 (T = {o.t1} s): forward {f_warm:.3f} s, grad {g_warm:.3f} s, ratio {g_warm / f_warm:.2f}, "
-        f"compile {f_compiled:.1f} / {g_compiled:.1f} s")
+        f"compile {f_compiled:.1f} / {g_compiled:.1f} s; equal to jax.vmap's gradient to "
+        f"{res['grad_agreement_urdf6']:.1e} (of the largest entry)")
 
     # --- the Python API as a user's script runs it (issue 18 item 5), beside the CLI's configuration ---
     with tempfile.TemporaryDirectory() as cache:
