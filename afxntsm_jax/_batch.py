@@ -84,14 +84,20 @@ def _unique_leaves(system, system_axis):
     return out[0], out[1], tuple(index), (treedef, rest)
 
 
+def _on_host(tree):
+    """Every array leaf of ``tree`` as a NumPy array (`simulate_batch` cuts its chunks on the host:
+    slicing device arrays costs an eager dispatch per leaf and chunk, which took 100 of the 146 ms
+    of a 2-step, 4096-member 2-DOF batch in 16 chunks)."""
+    return jax.tree_util.tree_map(lambda x: np.asarray(x) if eqx.is_array(x) else x, tree)
+
+
 def _take(tree, sl, pad):
+    """Members ``sl`` of every (host) array leaf of ``tree``, the last one repeated ``pad`` times."""
     def f(x):
         if not eqx.is_array(x):
             return x
         x = x[sl]
-        if pad:
-            x = jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)], axis=0)
-        return x
+        return np.concatenate([x, np.repeat(x[-1:], pad, axis=0)], axis=0) if pad else x
 
     return jax.tree_util.tree_map(f, tree)
 
@@ -142,7 +148,12 @@ def simulate_batch(
         opts = dataclasses.replace(opts, scalarize=cs // nd >= SCALARIZE_MIN_BATCH)
     sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch")) if nd > 1 else None
 
+    # leaves equal in value over the whole batch (so in every chunk): one grouping, one program
+    batched_all, shared, index, static = _unique_leaves(system, system_axis)
     starts = range(0, B, cs)
+    whole = (len(starts), cs) == (1, B)  # one chunk, no padding: the arrays as they are
+    if not whole:  # chunks cut on the host (slicing device arrays is an eager dispatch per leaf)
+        q0, dq0, batched_all = _on_host((q0, dq0, batched_all))
     if progress:
         from tqdm.auto import tqdm
 
@@ -151,13 +162,7 @@ def simulate_batch(
     for i in starts:
         stop = min(i + cs, B)
         pad = cs - (stop - i)
-        if (i, stop, pad) == (0, B, 0):  # the whole batch, one chunk: no copies (each is an eager op per leaf)
-            args, sys_c = (q0, dq0), system
-        else:
-            sl = slice(i, stop)
-            args = (_take(q0, sl, pad), _take(dq0, sl, pad))
-            sys_c = _take(system, sl, pad) if system_axis == 0 else system
-        batched, shared, index, static = _unique_leaves(sys_c, system_axis)
+        args, batched = ((q0, dq0), batched_all) if whole else _take(((q0, dq0), batched_all), slice(i, stop), pad)
         if sharding is not None:
             args, batched = jax.device_put((args, batched), sharding)
         run = _compiled_rollout_batch(tuple(sorted(compiler_options(cs // nd).items())))

@@ -317,3 +317,25 @@ def test_save_every_keeps_the_output_grid():
     assert_allclose(a.trajectory.t[1], 1e-3, rtol=1e-12, atol=0)
     with pytest.raises(ValueError, match="save_every"):
         afx.SimOptions(t1=0.5, dt=1e-3, save_every=3)
+
+
+def test_chunks_share_one_program(monkeypatch):
+    """Chunks are cut after the equal leaves are grouped over the whole batch, so two leaves that
+    happen to be equal within one chunk (θ1 and t_f here, in the first) do not give that chunk a
+    program of its own; the chunked metrics equal the unchunked ones (1e-12)."""
+    import afxntsm_jax._batch as batch
+
+    traces = []
+    original = batch._rollout_batch
+    monkeypatch.setattr(batch, "_rollout_batch", lambda *a: traces.append(1) or original(*a))
+    batch._compiled_rollout_batch.cache_clear()
+    sysB = afx.broadcast_system(afx.paper_system(2), 4)
+    sysB = eqx.tree_at(lambda s: (s.fault.t_f, s.controller.theta1), sysB,
+                       (jnp.array([1.0, 1.0, 2.0, 3.0]), jnp.array([1.0, 1.0, 6.0, 6.0])))
+    q0s, opts = jnp.tile(Q0, (4, 1)), afx.SimOptions(t1=0.05)
+    chunked = afx.simulate_batch(sysB, q0s, jnp.zeros((4, 2)), opts, system_axis=0, chunk_size=2)
+    assert len(traces) == 1
+    whole = afx.simulate_batch(sysB, q0s, jnp.zeros((4, 2)), opts, system_axis=0)
+    for name, a, b in zip(afx.Metrics._fields, chunked.metrics, whole.metrics):
+        assert_allclose(a, b, rtol=1e-12, atol=1e-15, err_msg=name)
+    batch._compiled_rollout_batch.cache_clear()
