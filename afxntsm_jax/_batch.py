@@ -128,7 +128,8 @@ def simulate_batch(
     chunk), in equal blocks of at most `block_per_device` (n) members per device (cache-sized); a
     chunk of at least `SHARD_MIN_BATCH` members per device is sharded over all local devices.
     The last block is padded, so one compilation serves every block. Array leaves equal in value
-    (the kinematics the true arm and the nominal model share) are passed once (`_unique_leaves`).
+    over the whole batch (the kinematics the true arm and the nominal model share) are passed once
+    (`_unique_leaves`).
     """
     system, q0, dq0 = prepare(system, q0, dq0, dtype, batched=True)
     check_sampling(system.actuation, opts.dt, adaptive=opts.adaptive)
