@@ -7,13 +7,12 @@ the RNEA of the arm. Differentiating the identity ID(p, q, q̇, FD(p, q, q̇, τ
 
 (Carpentier & Mansard, "Analytical derivatives of rigid body dynamics algorithms", RSS 2018):
 one tangent RNEA and one more solve with M, instead of differentiating the CRBA and the
-factorisation of M. Where only the joint states carry tangents, an arm's ``inverse_dynamics_jvp``
-(`RigidBodyArm`: the tangent RNEA in closed form, no derivative of the poses) gives that tangent,
-and the arm's own ``inverse_dynamics`` differentiates by the same rule (`jvp_in_moving`,
-`joint_tangents` decide). The identity holds for physical parameters (a symmetric inertia: a
-non-symmetric one makes M(q) differ from ∂ID/∂q̈). The rule is a `jax.custom_jvp`, so forward
-and reverse mode both use it, and only the inputs that carry a tangent are differentiated
-(symbolic zeros).
+factorisation of M. That tangent is the arm's own ``inverse_dynamics`` differentiated in the
+moving leaves (`jvp_in_moving`): `RigidBodyArm`'s has a custom JVP of its own, the tangent RNEA in
+closed form (no derivative of the poses) where only the joint states move (`joint_tangents`).
+The identity holds for physical parameters (a symmetric inertia: a non-symmetric one makes M(q)
+differ from ∂ID/∂q̈). The rule is a `jax.custom_jvp`, so forward and reverse mode both use it,
+and only the inputs that carry a tangent are differentiated (symbolic zeros).
 
 M(q) and q̈ are named (`SAVED`) for the rollout's rematerialisation policy: a reverse pass
 through the time loop stores them per step and recomputes the rest of the step, so it runs no
@@ -84,10 +83,8 @@ def _jvp(primals, tangents):
     arm, q, dq, tau = primals
     M, ddq = (checkpoint_name(x, name) for x, name in zip(M_and_ddq(*primals), SAVED))
     rhs = jnp.zeros_like(ddq) if _is_zero(tangents[3]) else tangents[3]
-    joints = joint_tangents(*tangents[:3])
-    if joints is not None and any(t is not None for t in joints) and hasattr(arm, "inverse_dynamics_jvp"):
-        rhs = rhs - arm.inverse_dynamics_jvp(q, dq, ddq, *joints)[1]
-    elif joints is None or any(t is not None for t in joints):
+    if not all(map(_is_zero, jax.tree_util.tree_leaves(tangents[:3], is_leaf=_is_zero))):
+        # ∂ID/∂(p, q, q̇) by the arm's own inverse dynamics (a rule of its own where it has one)
         rhs = rhs - jvp_in_moving(lambda a, q_, dq_: a.inverse_dynamics(q_, dq_, ddq), (arm, q, dq), tangents[:3])[1]
     return ddq, _solve(M, rhs)
 
