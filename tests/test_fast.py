@@ -78,6 +78,23 @@ def test_batch_is_the_minor_axis():
     assert all(s[-1] == 4 for s in shapes[1:-1]), shapes  # (after the move to the last axis, before the move back)
 
 
+@pytest.mark.parametrize("reverse", [False, True])
+def test_cumsum_as_unpadded_window_sums(reverse):
+    """A float cumulative sum becomes a window sum over a (−0.0)-padded operand, with no padding of
+    its own (XLA's in-window padding compiles to masked loads): bitwise equal to `jax.vmap`'s, in
+    value and gradient; an integer one keeps the primitive."""
+    x = jnp.asarray(np.random.default_rng(2).normal(size=(8, 5, 3)))
+    f = lambda x: jax.lax.cumsum(x * x, axis=0, reverse=reverse)  # noqa: E731
+    windows = [e for e in jax.make_jaxpr(batch_minor_vmap(f))(x).eqns if e.primitive.name == "reduce_window_sum"]
+    assert len(windows) == 1 and all(lo == hi == 0 for lo, hi in windows[0].params["padding"])
+    np.testing.assert_array_equal(jax.jit(batch_minor_vmap(f))(x), jax.vmap(f)(x))
+    np.testing.assert_array_equal(*(jax.grad(lambda x: jnp.sum(jnp.sin(vm(f)(x))))(x)
+                                    for vm in (batch_minor_vmap, jax.vmap)))
+    i = jnp.arange(24, dtype=jnp.int32).reshape(8, 3)
+    g = lambda i: jax.lax.cumsum(i, axis=0, reverse=reverse)  # noqa: E731
+    np.testing.assert_array_equal(jax.jit(batch_minor_vmap(g))(i), jax.vmap(g)(i))
+
+
 def test_blocks_follow_the_joints_and_the_l2_cache(monkeypatch):
     """block_per_device: 1024 / n members as a power of two, capped at one member per
     BLOCK_L2_BYTES_PER_MEMBER (4 KiB in float64, 1 KiB in float32) of the core's L2 where it is

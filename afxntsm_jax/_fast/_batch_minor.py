@@ -6,7 +6,8 @@ on (B, n, 3, 3) arrays whose minor axis is 3: XLA on CPU cannot vectorise those 
 element-wise primitives run unchanged on the broadcast operands, primitives whose parameters
 name axes of S (reductions, cumulative sums, concatenation, unstack, …) keep them, shape-
 carrying ones (broadcast, reshape, slice, transpose, pad) get the batch axis appended, and
-`dot_general` becomes products and sums over its contracting axes; sin, cos, exp and log become
+`dot_general` becomes products and sums over its contracting axes, a float cumulative sum a window
+sum without in-window padding (`_cumsum`); sin, cos, exp and log become
 the vectorisable polynomials of `_elementary` (XLA's are scalar library calls on CPU). Every fused loop then runs
 over the batch, contiguous, in SIMD; the program has the size of ``f``'s jaxpr whatever n is.
 Loops (`scan`, `while` with an unbatched predicate), checkpoints and custom JVP rules are kept
@@ -168,7 +169,25 @@ def _dynamic_update_slice(eqn, ins, B):
     return [_Batched(lax.dynamic_update_slice(X, U, [*idx, 0]))]
 
 
+def _cumsum(eqn, ins, B):
+    """A cumulative sum over an axis of S as a window sum over the operand padded with −0.0
+    (``VALID`` windows; x + (−0.0) = x, so the sums are bitwise those of `lax.cumsum`). XLA's
+    own reduce-window pads inside its windows, an in-bounds test per window element that LLVM
+    turns into masked loads: on the UR5 loop 834 of them, 10 % of its time on an AVX2 machine
+    (`perf`), 274 after; measured there, the UR5 and 6 planar links 1.03–1.15× faster."""
+    (x,) = ins
+    if not (_is_b(x) and jnp.issubdtype(x.x.dtype, jnp.floating)):
+        return _same_params(eqn, ins, B)
+    X, axis = x.x, eqn.params["axis"]
+    n = X.shape[axis]
+    padding, window = [(0, 0, 0)] * X.ndim, [1] * X.ndim
+    padding[axis], window[axis] = ((0, n - 1, 0) if eqn.params["reverse"] else (n - 1, 0, 0)), n
+    padded = lax.pad(X, jnp.asarray(-0.0, X.dtype), padding)
+    return [_Batched(lax.reduce_window(padded, np.array(0, X.dtype), lax.add, window, (1,) * X.ndim, "VALID"))]
+
+
 _RULES = {
+    P.CUMSUM: _cumsum,
     P.BROADCAST_IN_DIM: _broadcast_in_dim, P.RESHAPE: _reshape, P.TRANSPOSE: _transpose, P.SLICE: _slice,
     P.PAD: _pad, P.DOT_GENERAL: _dot_general, P.DYNAMIC_SLICE: _dynamic_slice,
     P.DYNAMIC_UPDATE_SLICE: _dynamic_update_slice,

@@ -48,7 +48,7 @@ CALLS = frozenset({P.jit_p, P.closed_call_p})
 CHECKPOINT, CUSTOM_JVP, CUSTOM_VJP = P.remat_p, P.custom_jvp_call_p, P.custom_vjp_call_p
 
 #: Loops and the structural primitives with rules of their own.
-SCAN, WHILE = P.scan_p, P.while_p
+SCAN, WHILE, CUMSUM = P.scan_p, P.while_p, P.cumsum_p
 (SLICE, SQUEEZE, RESHAPE, BROADCAST_IN_DIM, CONCATENATE, STACK, TRANSPOSE, REV, IOTA, SPLIT, UNSTACK, DOT_GENERAL,
  PAD, DYNAMIC_SLICE, DYNAMIC_UPDATE_SLICE) = (
     P.slice_p, P.squeeze_p, P.reshape_p, P.broadcast_in_dim_p, P.concatenate_p, lax.stack_p, P.transpose_p,
