@@ -173,8 +173,8 @@ def _cumsum(eqn, ins, B):
     """A cumulative sum over an axis of S as a window sum over the operand padded with −0.0
     (``VALID`` windows; x + (−0.0) = x, so the sums are bitwise those of `lax.cumsum`). XLA's
     own reduce-window pads inside its windows, an in-bounds test per window element that LLVM
-    turns into masked loads: on the UR5 loop 834 of them, 10 % of its time on an AVX2 machine
-    (`perf`), 274 after; measured there, the UR5 and 6 planar links 1.03–1.15× faster."""
+    turns into masked loads: 834 in the UR5 loop, 10 % of its time on an AVX2 machine (`perf`),
+    274 after (README, Performance)."""
     (x,) = ins
     if not (_is_b(x) and jnp.issubdtype(x.x.dtype, jnp.floating)):
         return _same_params(eqn, ins, B)
