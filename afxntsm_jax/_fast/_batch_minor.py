@@ -4,7 +4,7 @@
 on (B, n, 3, 3) arrays whose minor axis is 3: XLA on CPU cannot vectorise those loops. Here
 ``f`` is traced once to a jaxpr and re-emitted with every batched value of shape S + (B,):
 element-wise primitives run unchanged on the broadcast operands, primitives whose parameters
-name axes of S (reductions, cumulative sums, concatenation, unstack, …) keep them, shape-
+name axes of S (reductions, cumulative reductions, concatenation, unstack, …) keep them, shape-
 carrying ones (broadcast, reshape, slice, transpose, pad) get the batch axis appended, and
 `dot_general` becomes products and sums over its contracting axes, a float cumulative sum a window
 sum without in-window padding (`_cumsum`); sin, cos, exp and log become
@@ -182,7 +182,7 @@ def _cumsum(eqn, ins, B):
     n = X.shape[axis]
     padding, window = [(0, 0, 0)] * X.ndim, [1] * X.ndim
     padding[axis], window[axis] = ((0, n - 1, 0) if eqn.params["reverse"] else (n - 1, 0, 0)), n
-    padded = lax.pad(X, jnp.asarray(-0.0, X.dtype), padding)
+    padded = lax.pad(X, np.array(-0.0, X.dtype), padding)
     return [_Batched(lax.reduce_window(padded, np.array(0, X.dtype), lax.add, window, (1,) * X.ndim, "VALID"))]
 
 
