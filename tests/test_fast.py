@@ -78,6 +78,23 @@ def test_batch_is_the_minor_axis():
     assert all(s[-1] == 4 for s in shapes[1:-1]), shapes  # (after the move to the last axis, before the move back)
 
 
+def _physics(x):
+    return jnp.sin(x) * 2.5 + x
+
+
+@pytest.mark.parametrize("transform", ["batch_minor_vmap", "scalarize"])
+def test_equations_keep_their_source(transform):
+    """Re-emitted equations keep the source location of the code that wrote them (not the
+    transformation's), so XLA dumps, profiles and errors name the physics: checked to fail before."""
+    from jax.extend import source_info_util
+    from afxntsm_jax._fast._scalarize import scalarize
+    t = batch_minor_vmap(_physics) if transform == "batch_minor_vmap" else jax.vmap(scalarize(_physics))
+    eqns = [e for e in jax.make_jaxpr(t)(jnp.ones((4, 3))).eqns if e.primitive.name in ("mul", "add")]
+    line = _physics.__code__.co_firstlineno + 1
+    assert eqns and all(source_info_util.summarize(e.source_info).startswith(f"{__file__}:{line}:") for e in eqns), \
+        [source_info_util.summarize(e.source_info) for e in eqns]
+
+
 @pytest.mark.parametrize("reverse", [False, True])
 def test_cumsum_as_unpadded_window_sums(reverse):
     """A float cumulative sum becomes a window sum over a (−0.0)-padded operand, with no padding of

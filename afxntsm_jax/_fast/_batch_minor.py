@@ -174,7 +174,7 @@ def _cumsum(eqn, ins, B):
     (``VALID`` windows; x + (−0.0) = x, so the sums are bitwise those of `lax.cumsum`). XLA's
     own reduce-window pads inside its windows, an in-bounds test per window element that LLVM
     turns into masked loads: 834 in the UR5 loop, 10 % of its time on an AVX2 machine (`perf`),
-    274 after (README, Performance)."""
+    274 after (benchmarks/PERFORMANCE.md)."""
     (x,) = ins
     if not (_is_b(x) and jnp.issubdtype(x.x.dtype, jnp.floating)):
         return _same_params(eqn, ins, B)
@@ -405,18 +405,19 @@ def _eval(jaxpr, consts, args, B):
     for eqn in jaxpr.eqns:
         ins = [read(v) for v in eqn.invars]
         prim = eqn.primitive
-        if prim in P.CALLS:
-            inner, inner_consts = _closed(eqn.params.get("jaxpr") or eqn.params["call_jaxpr"])
-            outs = _eval(inner, inner_consts, ins, B)
-        elif prim in P.IDENTITY:
-            outs = ins
-        else:
-            rule = (_CONTROL.get(prim) or _RULES.get(prim)
-                    or (_elementwise if prim in P.ELEMENTWISE else None)
-                    or (_same_params if prim in P.AXIS_NAMING else None) or _vmapped)
-            outs = rule(eqn, ins, B)
-            if outs is None:  # nothing batched: the primitive as it is
-                outs = _bind(eqn, ins, True)
+        with P.user_context(eqn):
+            if prim in P.CALLS:
+                inner, inner_consts = _closed(eqn.params.get("jaxpr") or eqn.params["call_jaxpr"])
+                outs = _eval(inner, inner_consts, ins, B)
+            elif prim in P.IDENTITY:
+                outs = ins
+            else:
+                rule = (_CONTROL.get(prim) or _RULES.get(prim)
+                        or (_elementwise if prim in P.ELEMENTWISE else None)
+                        or (_same_params if prim in P.AXIS_NAMING else None) or _vmapped)
+                outs = rule(eqn, ins, B)
+                if outs is None:  # nothing batched: the primitive as it is
+                    outs = _bind(eqn, ins, True)
         for v, o in zip(eqn.outvars, outs):
             env[v] = o
     return [read(v) for v in jaxpr.outvars]

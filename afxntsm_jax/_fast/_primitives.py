@@ -8,6 +8,7 @@ name, where a name-keyed rule would silently stop matching.
 """
 
 from jax import lax
+from jax.extend import source_info_util
 from jax.extend.core import primitives as P
 
 from ._elementary import PRIMITIVES as ELEMENTARY
@@ -54,3 +55,11 @@ SCAN, WHILE, CUMSUM = P.scan_p, P.while_p, P.cumsum_p
     P.slice_p, P.squeeze_p, P.reshape_p, P.broadcast_in_dim_p, P.concatenate_p, lax.stack_p, P.transpose_p,
     P.rev_p, P.iota_p, lax.split_p, lax.unstack_p, P.dot_general_p, P.pad_p, P.dynamic_slice_p,
     P.dynamic_update_slice_p)
+
+
+def user_context(eqn):
+    """The context to re-emit ``eqn`` in: its own source location and name stack under the
+    current one (as `jax.core.eval_jaxpr`), so that compiled programs, profiles and errors name
+    the physics code that wrote the equation rather than the transformation re-emitting it."""
+    return source_info_util.user_context(
+        eqn.source_info.traceback, name_stack=source_info_util.current_name_stack() + eqn.source_info.name_stack)

@@ -98,7 +98,7 @@ def _reduce(op):
 
 #: A `dot_general` summing more terms than this stays one array product (`_fallback`): its operand
 #: is then read once, as one (k, B) block, not entry by entry in every fusion that uses an output
-#: (the fractional filter's readouts, 23 terms: the 2-DOF AFONTSM loop ×1.6, see README).
+#: (the fractional filter's readouts, 23 terms: the 2-DOF AFONTSM loop ×1.6, benchmarks/PERFORMANCE.md).
 ARRAY_CONTRACTION = 8
 
 
@@ -278,22 +278,23 @@ def _eval(jaxpr, consts, args, memo=None):
         ins = [read(v) for v in eqn.invars]
         prim = eqn.primitive
         inner = _inner_jaxpr(eqn) if prim in _INLINE else None
-        if inner is not None:
-            outs = _eval(inner[0], inner[1], ins[len(ins) - len(inner[0].invars):], memo)
-        elif prim is P.CUSTOM_JVP:
-            outs = _custom_jvp_call(eqn, ins)
-        elif prim is P.SCAN:
-            outs = _scan(eqn, ins)
-        elif prim in P.IDENTITY:
-            outs = ins
-        elif prim in P.ELEMENTWISE:
-            outs = _elementwise(eqn, ins, memo)
-        elif prim in P.REDUCERS:
-            outs = _reduce(P.REDUCERS[prim])(eqn, ins)
-        elif prim in _STRUCTURAL:
-            outs = _STRUCTURAL[prim](eqn, ins)
-        else:
-            outs = _fallback(eqn, ins)
+        with P.user_context(eqn):
+            if inner is not None:
+                outs = _eval(inner[0], inner[1], ins[len(ins) - len(inner[0].invars):], memo)
+            elif prim is P.CUSTOM_JVP:
+                outs = _custom_jvp_call(eqn, ins)
+            elif prim is P.SCAN:
+                outs = _scan(eqn, ins)
+            elif prim in P.IDENTITY:
+                outs = ins
+            elif prim in P.ELEMENTWISE:
+                outs = _elementwise(eqn, ins, memo)
+            elif prim in P.REDUCERS:
+                outs = _reduce(P.REDUCERS[prim])(eqn, ins)
+            elif prim in _STRUCTURAL:
+                outs = _STRUCTURAL[prim](eqn, ins)
+            else:
+                outs = _fallback(eqn, ins)
         if not prim.multiple_results and prim not in P.IDENTITY:
             outs = [outs]
         for v, o in zip(eqn.outvars, outs):
