@@ -188,7 +188,8 @@ def test_custom_jvp_rule_gets_symbolic_zeros():
 
 def test_equal_leaves_passed_once():
     """The true arm and the nominal model of a URDF problem share their kinematic arrays, alone and
-    in a batch of scenarios."""
+    in a batch of scenarios; in the batch, a leaf equal for every member is passed once, unbatched,
+    but for the arms' own (`KEEP_BATCHED`), and one that differs stays batched."""
     p = afx.load_problem(os.path.join(ROBOTS, "ur5.toml"))
     system = p.system()
     batched, unique, index, _ = _unique_leaves(system, None)
@@ -201,12 +202,19 @@ def test_equal_leaves_passed_once():
     assert index[where(system.plant.mass)] != index[where(system.nominal.mass)]  # (mass_ratio 1.25)
 
     sysB, _, _ = _batch(p, 4)
+    sysB = eqx.tree_at(lambda s: s.fault.t_f, sysB, jnp.asarray([1.0, 2.0, 3.0, 4.0]))
     batched, shared, index, _ = _unique_leaves(sysB, 0)
-    leaves = jax.tree_util.tree_leaves(eqx.filter(sysB, eqx.is_array))
-    assert shared == [] and len(batched) < len(leaves)
-    for x, (is_batched, i) in zip(leaves, index):
-        assert is_batched and np.array_equal(np.asarray(batched[i]), np.asarray(x))
+    flat = jax.tree_util.tree_flatten_with_path(eqx.filter(sysB, eqx.is_array))[0]
+    leaves = [x for _, x in flat]
+    assert len(batched) < len(leaves) and shared
+    for (path, x), (is_batched, i) in zip(flat, index):
+        arm = path[0].name in ("plant", "nominal")
+        varies = not np.array_equal(np.asarray(x), np.broadcast_to(np.asarray(x)[:1], np.shape(x)))
+        assert is_batched == (arm or varies), jax.tree_util.keystr(path)
+        want = np.asarray(x) if is_batched else np.asarray(x)[0]
+        assert np.array_equal(np.asarray((batched if is_batched else shared)[i]), want)
     assert index[where(sysB.plant.axis)] == index[where(sysB.nominal.axis)]
+    assert index[where(sysB.fault.t_f)][0] and not index[where(sysB.controller.theta1)][0]
 
 
 def _batch(problem, B, controller=None):

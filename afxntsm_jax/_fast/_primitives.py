@@ -4,7 +4,8 @@
 ``eqn.primitive``. They compare primitive *objects*, taken from JAX's public modules
 (`jax.extend.core.primitives`, `jax.lax`), not names, which JAX renames between versions
 (``pjit`` → ``jit``); a primitive a JAX upgrade removes fails this module's import by its
-name, where a name-keyed rule would silently stop matching.
+name, where a name-keyed rule would silently stop matching. Both re-emit each equation under
+its own source location (`user_context`).
 """
 
 from jax import lax
