@@ -62,12 +62,6 @@ def _compiled_rollout_batch(options: tuple):
     return eqx.filter_jit(_rollout_batch, compiler_options=dict(options))
 
 
-#: `ClosedLoop` fields whose leaves stay batched under ``system_axis=0`` even where equal over the
-#: batch: measured (B = 4096, T = 1 s, alternated in one process, medians of 5 per-call ratios), the
-#: UR5 loop ran at 0.96× with its arms' parameters passed once as well (benchmarks/PERFORMANCE.md).
-KEEP_BATCHED = frozenset({"plant", "nominal"})
-
-
 def _constant(h):
     """Whether the (B, ...) array ``h`` is the same for every member (NaN equal to NaN)."""
     return h.ndim >= 1 and np.array_equal(h, np.broadcast_to(h[:1], h.shape), equal_nan=h.dtype.kind in "fc")
@@ -78,16 +72,15 @@ def _unique_leaves(system, system_axis):
 
     Leaves equal in value (the kinematics the true arm and the nominal model share) are passed
     once: XLA then computes what depends only on them once, not once per model. Under
-    ``system_axis=0`` a leaf equal for every member is passed once, unbatched (its first member),
-    except those of `KEEP_BATCHED`. Measured as there, the harness's workloads (a fault time or an
-    initial state per member): 2-DOF AFxNTSM 1.10×, AFONTSM 1.38×, 6 planar links 1.11×, the UR5
-    1.05× faster; the metrics bitwise the same (AFONTSM's to 4e-12)."""
+    ``system_axis=0`` a leaf equal for every member is passed once, unbatched (its first member):
+    what depends only on such leaves is computed once per step, not once per member
+    (benchmarks/PERFORMANCE.md, session 26)."""
     arrays, rest = eqx.partition(system, eqx.is_array)
-    flat, treedef = jax.tree_util.tree_flatten_with_path(arrays)
+    leaves, treedef = jax.tree_util.tree_flatten(arrays)
     out, index, seen = ([], []), [], {}
-    for path, x in flat:
+    for x in leaves:
         h = np.asarray(x)
-        is_batched = system_axis == 0 and (getattr(path[0], "name", None) in KEEP_BATCHED or not _constant(h))
+        is_batched = system_axis == 0 and not _constant(h)
         if system_axis == 0 and not is_batched:
             x = h = h[0]
         key = (is_batched, h.shape, h.dtype.str, hash(h.tobytes()))
@@ -146,8 +139,7 @@ def simulate_batch(
     chunk of at least `SHARD_MIN_BATCH` members per device is sharded over all local devices.
     The last block is padded, so one compilation serves every block. Array leaves equal in value
     (the kinematics the true arm and the nominal model share) are passed once, and under
-    ``system_axis=0`` a leaf equal over the whole batch, but for the arms' own, unbatched
-    (`_unique_leaves`).
+    ``system_axis=0`` a leaf equal over the whole batch unbatched (`_unique_leaves`).
     """
     system, q0, dq0 = prepare(system, q0, dq0, dtype, batched=True)
     check_sampling(system.actuation, opts.dt, adaptive=opts.adaptive)

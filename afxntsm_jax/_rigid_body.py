@@ -253,8 +253,6 @@ class RigidBodyArm(eqx.Module):
         S, inertia = self._spatial(q)
         shape = S[0].shape
         a_w, a_v = jnp.zeros(shape), jnp.zeros(shape)
-        if gravity:
-            a_v = a_v - self.g[..., None, :]
         if dq is not None:
             vJ = (S[0] * dq[..., None], S[1] * dq[..., None])
             v = (_cumsum(vJ[0]), _cumsum(vJ[1]))
@@ -263,6 +261,9 @@ class RigidBodyArm(eqx.Module):
         if ddq is not None:
             a_w, a_v = a_w + _cumsum(S[0] * ddq[..., None]), a_v + _cumsum(S[1] * ddq[..., None])
         f = _inertia_times(inertia, (a_w, a_v))
+        if gravity:  # fᵢ += Îᵢ (0, a₀) = (hᵢ × a₀, mᵢ a₀), not a₀ in every aᵢ (slow unbatched: PERFORMANCE.md)
+            a0 = -self.g[..., None, :]
+            f = (f[0] + _cross(inertia[1], a0), f[1] + inertia[0][..., None] * a0)
         if dq is not None:
             fc = _crf(v, _inertia_times(inertia, v))
             f = (f[0] + fc[0], f[1] + fc[1])

@@ -189,7 +189,7 @@ def test_custom_jvp_rule_gets_symbolic_zeros():
 def test_equal_leaves_passed_once():
     """The true arm and the nominal model of a URDF problem share their kinematic arrays, alone and
     in a batch of scenarios; in the batch, a leaf equal for every member is passed once, unbatched,
-    but for the arms' own (`KEEP_BATCHED`), and one that differs stays batched."""
+    and one that differs stays batched."""
     p = afx.load_problem(os.path.join(ROBOTS, "ur5.toml"))
     system = p.system()
     batched, unique, index, _ = _unique_leaves(system, None)
@@ -208,9 +208,8 @@ def test_equal_leaves_passed_once():
     leaves = [x for _, x in flat]
     assert len(batched) < len(leaves) and shared
     for (path, x), (is_batched, i) in zip(flat, index):
-        arm = path[0].name in ("plant", "nominal")
         varies = not np.array_equal(np.asarray(x), np.broadcast_to(np.asarray(x)[:1], np.shape(x)))
-        assert is_batched == (arm or varies), jax.tree_util.keystr(path)
+        assert is_batched == varies, jax.tree_util.keystr(path)
         want = np.asarray(x) if is_batched else np.asarray(x)[0]
         assert np.array_equal(np.asarray((batched if is_batched else shared)[i]), want)
     assert index[where(sysB.plant.axis)] == index[where(sysB.nominal.axis)]
