@@ -80,9 +80,9 @@ def _unique_leaves(system, system_axis):
     out, index, seen = ([], []), [], {}
     for x in leaves:
         h = np.asarray(x)
-        is_batched = system_axis == 0 and not _constant(h)
-        if system_axis == 0 and not is_batched:
-            x = h = h[0]
+        is_batched = system_axis == 0
+        if is_batched and _constant(h):  # equal for every member: its first, unbatched
+            x, h, is_batched = h[0], h[0], False
         key = (is_batched, h.shape, h.dtype.str, hash(h.tobytes()))
         pool = out[0] if is_batched else out[1]
         j = next((j for j in seen.get(key, ()) if np.array_equal(np.asarray(pool[j]), h)), None)
