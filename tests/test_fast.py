@@ -112,6 +112,32 @@ def test_cumsum_as_unpadded_window_sums(reverse):
     np.testing.assert_array_equal(jax.jit(batch_minor_vmap(g))(i), jax.vmap(g)(i))
 
 
+def _shared(x):
+    """s, a vector of cone 9 (9 element-wise equations), read by 4 equations; t read once; the
+    single entries of y read 4 times each."""
+    s = ((x * 2 + 1) * x - 3) * x + jnp.abs(x) * 0.5 - 1
+    t = (x * 3 - 1) * x
+    y = x[0] * 2 + 1
+    return jnp.sin(s) + jnp.cumsum(s) + s * t + jnp.cos(s), y * y + y / 3 + jnp.exp(y) + jnp.sqrt(y * y)
+
+
+def test_shared_cones_materialised():
+    """A batched vector whose element-wise cone c is read by u equations is computed once
+    (`afx_materialise`) where c·(u − 1) ≥ MATERIALISE_MIN_REUSE: s (9·3 = 27), not t (read once),
+    not y (a single entry); values and gradients as `jax.vmap`'s. Checked to fail without
+    the rule (no `afx_materialise`)."""
+    from afxntsm_jax._fast import _batch_minor
+    x = jnp.asarray(np.random.default_rng(3).normal(size=(6, 4)))
+    eqns = jax.make_jaxpr(batch_minor_vmap(_shared))(x).eqns
+    made = [e for e in eqns if e.primitive.name == "afx_materialise"]
+    assert [e.outvars[0].aval.shape for e in made] == [(4, 6)]  # s alone ((4,) per member, batch last)
+    assert _batch_minor.MATERIALISE_MIN_REUSE <= 9 * 3
+    for got, want in zip(jax.jit(batch_minor_vmap(_shared))(x), jax.vmap(_shared)(x)):
+        assert_allclose(got, want, rtol=1e-13, atol=1e-14)
+    loss = lambda vm: lambda x: sum(jnp.sum(jnp.sin(o)) for o in vm(_shared)(x))  # noqa: E731
+    assert_allclose(jax.grad(loss(batch_minor_vmap))(x), jax.grad(loss(jax.vmap))(x), rtol=1e-13, atol=1e-14)
+
+
 def test_blocks_follow_the_joints_and_the_l2_cache(monkeypatch):
     """block_per_device: 1024 / n members as a power of two, capped at one member per
     BLOCK_L2_BYTES_PER_MEMBER (4 KiB in float64, 1 KiB in float32) of the core's L2 where it is

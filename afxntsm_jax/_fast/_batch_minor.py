@@ -19,6 +19,7 @@ The same operations in the same order as ``f`` (a `dot_general` sums left to rig
 results agree with ``jax.vmap(f)`` to rounding.
 """
 
+import collections
 import functools
 
 import jax
@@ -30,7 +31,7 @@ from jax.custom_derivatives import SymbolicZero
 from jax.extend import core
 
 from . import _primitives as P
-from ._elementary import SUBSTITUTE
+from ._elementary import SUBSTITUTE, materialise
 
 
 #: The tracers of forward- and reverse-mode differentiation (`jax.jvp`; `jax.linearize`, `jax.grad`).
@@ -38,12 +39,14 @@ _TANGENT_TRACERS = (JVPTracer, LinearizeTracer)
 
 
 class _Batched:
-    """Marks an array whose last axis is the batch."""
+    """Marks an array whose last axis is the batch; ``cone``: the element-wise equations it is
+    computed by since its last materialised operand (`_materialised`)."""
 
-    __slots__ = ("x",)
+    __slots__ = ("x", "cone")
 
-    def __init__(self, x):
+    def __init__(self, x, cone=frozenset()):
         self.x = x
+        self.cone = cone
 
 
 def _is_b(v):
@@ -388,12 +391,51 @@ def _custom_vjp_call(eqn, ins, B):
     return _eval(jaxpr, consts, ins[len(ins) - len(jaxpr.invars):], B)
 
 
+#: Least |cone| × (uses − 1) of a batched array (not a single entry) that `_materialised` computes
+#: once. Measured (B = 4096, T = 1 s, in one process, benchmarks/PERFORMANCE.md, session 27):
+#: 8 → 1.07× (6 planar links) and 1.04× (UR5), 14 → 1.11× and 1.14×, 20 → 1.11× and 1.08×,
+#: 60 (the sliding variable s alone) → 1.09× and 1.01×; single entries as well (the LDLᵀ's pivots),
+#: 0.99×.
+MATERIALISE_MIN_REUSE = 14
+
+
+
+def _materialised(eqn, ins, outs, uses):
+    """``outs`` with their cones, and computed once (`materialise`) where XLA would recompute them
+    in each consumer. XLA's loop fusion copies a cheap producer into every fusion that reads it, so
+    a value of cone c (element-wise operations since its materialised operands) read by u
+    equations costs up to c·u operations per entry; one read by many (the sliding variable, in
+    the law, the adaptation and the metrics; the bodies' poses) is computed once when c·(u − 1)
+    reaches `MATERIALISE_MIN_REUSE`. Single entries (scalarised programs, an unstacked matrix)
+    are left to XLA."""
+    prim = eqn.primitive
+    if prim in P.CALLS or prim in P.IDENTITY:
+        return outs  # (cones as the inner equations left them)
+    cone = frozenset()
+    if prim in P.MOVES or (prim in P.ELEMENTWISE and prim not in P.NOT_DUPLICATED):
+        cone = cone.union(*(v.cone for v in ins if _is_b(v)))
+        if prim in P.ELEMENTWISE:
+            cone = cone | {id(eqn)}
+    new = []
+    for var, o in zip(eqn.outvars, outs):
+        if _is_b(o):
+            if (var.aval.ndim and len(cone) * (uses[var] - 1) >= MATERIALISE_MIN_REUSE
+                    and jnp.issubdtype(o.x.dtype, jnp.floating)):
+                o = _Batched(materialise(o.x))
+            else:
+                o = _Batched(o.x, cone)
+        new.append(o)
+    return new
+
+
 _CONTROL = {P.SCAN: _scan, P.WHILE: _while, P.CHECKPOINT: _checkpoint, P.CUSTOM_JVP: _custom_jvp_call,
             P.CUSTOM_VJP: _custom_vjp_call}
 
 
 def _eval(jaxpr, consts, args, B):
     env = {}
+    uses = collections.Counter(v for e in jaxpr.eqns for v in {v for v in e.invars if not isinstance(v, core.Literal)})
+    uses.update(v for v in jaxpr.outvars if not isinstance(v, core.Literal))
 
     def read(v):
         return v.val if isinstance(v, core.Literal) else env[v]
@@ -418,6 +460,7 @@ def _eval(jaxpr, consts, args, B):
                 outs = rule(eqn, ins, B)
                 if outs is None:  # nothing batched: the primitive as it is
                     outs = _bind(eqn, ins, True)
+            outs = _materialised(eqn, ins, outs, uses)
         for v, o in zip(eqn.outvars, outs):
             env[v] = o
     return [read(v) for v in jaxpr.outvars]

@@ -207,8 +207,17 @@ def log(x):
     return log_p.bind(x) if np.dtype(x.dtype) in _LOG else jnp.log(x)
 
 
+materialise_p = _primitive("afx_materialise", lambda x: _materialise(x, x), lambda x, y, dx: dx)
+
+
+def materialise(x):
+    """x, computed once: XLA will not recompute it (and what it depends on) in each of its consumer
+    fusions (`_materialise`). Float arrays; the derivative is the identity."""
+    return materialise_p.bind(x)
+
+
 #: The primitives of this module: element-wise, to the program transformations of `_fast`.
-PRIMITIVES = frozenset({sincos_p, exp_p, log_p})
+PRIMITIVES = frozenset({sincos_p, exp_p, log_p, materialise_p})
 
 
 #: Element-wise primitives replaced by these implementations in `scalarize` and `batch_minor_vmap`:

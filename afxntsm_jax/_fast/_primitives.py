@@ -12,7 +12,7 @@ from jax import lax
 from jax.extend import source_info_util
 from jax.extend.core import primitives as P
 
-from ._elementary import PRIMITIVES as ELEMENTARY
+from ._elementary import PRIMITIVES as ELEMENTARY, SUBSTITUTE
 
 
 #: Element-wise primitives: each output entry from the same entry of each operand (with `_elementary`'s own).
@@ -27,6 +27,11 @@ ELEMENTWISE = ELEMENTARY | frozenset({
     P.shift_right_logical_p, P.sign_p, P.sin_p, P.sinh_p, P.sqrt_p, P.square_p, P.stop_gradient_p, P.sub_p,
     P.tan_p, P.tanh_p, P.xor_p,
 })
+
+#: Element-wise primitives XLA computes once whatever their consumers (expensive to it: not copied
+#: into each consumer fusion), `_elementary`'s and those it substitutes included.
+NOT_DUPLICATED = ELEMENTARY | frozenset(SUBSTITUTE) | frozenset({
+    P.div_p, P.sqrt_p, P.rsqrt_p, P.rem_p, P.pow_p, P.cbrt_p, P.tanh_p, P.atan2_p})
 
 #: Reductions, with the binary operation they fold.
 REDUCERS = {
@@ -56,6 +61,10 @@ SCAN, WHILE, CUMSUM = P.scan_p, P.while_p, P.cumsum_p
     P.slice_p, P.squeeze_p, P.reshape_p, P.broadcast_in_dim_p, P.concatenate_p, lax.stack_p, P.transpose_p,
     P.rev_p, P.iota_p, lax.split_p, lax.unstack_p, P.dot_general_p, P.pad_p, P.dynamic_slice_p,
     P.dynamic_update_slice_p)
+
+
+#: Primitives that only move entries (a value's element-wise cone passes through them).
+MOVES = frozenset({SLICE, SQUEEZE, RESHAPE, BROADCAST_IN_DIM, CONCATENATE, STACK, TRANSPOSE, REV, UNSTACK, PAD})
 
 
 def user_context(eqn):
