@@ -207,12 +207,13 @@ def log(x):
     return log_p.bind(x) if np.dtype(x.dtype) in _LOG else jnp.log(x)
 
 
-materialise_p = _primitive("afx_materialise", lambda x: _materialise(x, x), lambda x, y, dx: dx)
+materialise_p = _primitive("afx_materialise", lambda x: _materialise(x, x), None)
+ad.deflinear2(materialise_p, lambda ct, x: [ct])  # the identity: tangents materialised, cotangents as they are
 
 
 def materialise(x):
     """x, computed once: XLA will not recompute it (and what it depends on) in each of its consumer
-    fusions (`_materialise`). Float arrays; the derivative is the identity."""
+    fusions (`_materialise`). Float arrays; linear, the identity to differentiation."""
     return materialise_p.bind(x)
 
 
