@@ -393,11 +393,10 @@ def _custom_vjp_call(eqn, ins, B):
 
 #: Least |cone| × (uses − 1) of a batched array (not a single entry) that `_materialised` computes
 #: once. Measured (B = 4096, T = 1 s, in one process, benchmarks/PERFORMANCE.md, session 27):
-#: 8 → 1.07× (6 planar links) and 1.04× (UR5), 14 → 1.11× and 1.14×, 20 → 1.11× and 1.08×,
+#: 8 → 1.07× (6 planar links) and 1.04× (UR5), 14 → 1.11× and 1.13×, 20 → 1.11× and 1.08×,
 #: 60 (the sliding variable s alone) → 1.09× and 1.01×; single entries as well (the LDLᵀ's pivots),
 #: 0.99×.
 MATERIALISE_MIN_REUSE = 14
-
 
 
 def _materialised(eqn, ins, outs, uses):
@@ -434,8 +433,9 @@ _CONTROL = {P.SCAN: _scan, P.WHILE: _while, P.CHECKPOINT: _checkpoint, P.CUSTOM_
 
 def _eval(jaxpr, consts, args, B):
     env = {}
-    uses = collections.Counter(v for e in jaxpr.eqns for v in {v for v in e.invars if not isinstance(v, core.Literal)})
-    uses.update(v for v in jaxpr.outvars if not isinstance(v, core.Literal))
+    names = lambda vs: {v for v in vs if not isinstance(v, core.Literal)}  # noqa: E731
+    uses = collections.Counter(v for e in jaxpr.eqns for v in names(e.invars))  # (readers of each variable)
+    uses.update(names(jaxpr.outvars))
 
     def read(v):
         return v.val if isinstance(v, core.Literal) else env[v]
