@@ -21,6 +21,7 @@ results agree with ``jax.vmap(f)`` to rounding.
 
 import collections
 import functools
+import itertools
 
 import jax
 import jax.numpy as jnp
@@ -415,6 +416,8 @@ def _materialised(eqn, ins, outs, uses):
         cone = cone.union(*(v.cone for v in ins if _is_b(v)))
         if prim in P.ELEMENTWISE:
             cone = cone | {id(eqn)}
+        if len(cone) > MATERIALISE_MIN_REUSE:  # (enough to decide: the trace stays linear in the program)
+            cone = frozenset(itertools.islice(cone, MATERIALISE_MIN_REUSE))
     new = []
     for var, o in zip(eqn.outvars, outs):
         if _is_b(o):
