@@ -395,8 +395,8 @@ def _custom_vjp_call(eqn, ins, B):
 #: Least |cone| × (uses − 1) of a batched array (not a single entry) that `_materialised` computes
 #: once. Measured (B = 4096, T = 1 s, in one process, benchmarks/PERFORMANCE.md, session 27):
 #: 8 → 1.07× (6 planar links) and 1.04× (UR5), 14 → 1.11× and 1.13×, 20 → 1.11× and 1.08×,
-#: 60 (the sliding variable s alone) → 1.09× and 1.01×; single entries as well (the LDLᵀ's pivots),
-#: 0.99×.
+#: 60 (the sliding variable s alone) → 1.09× and 1.01×; single entries as well (the LDLᵀ's pivots):
+#: 6 planar links 0.95–0.99×.
 MATERIALISE_MIN_REUSE = 14
 
 
