@@ -1,5 +1,6 @@
 """Gain tuning (tuning/, SPEC §8): bijections, objective gradients, masking, baseline, CLI resume."""
 
+import dataclasses
 import json
 import os
 import signal
@@ -162,6 +163,25 @@ def test_members_in_chunks_give_the_same_values_and_gradients(short_setup, monke
     assert_allclose(J1, J, rtol=1e-14, atol=0)
     for k in g:
         assert_allclose(g1[k], g[k], rtol=1e-12, atol=1e-15, err_msg=k)
+
+
+def test_objective_scalarised_in_the_two_joint_mode_equals_the_array_program(short_setup, monkeypatch):
+    """In a process set up for 2-joint arms (`configure_xla_cpu(duplicate_fusions=False)`) the
+    objective's vmapped rollouts are scalarised (`scalarize_vmapped`): J and its gradient as the array
+    program's (this process duplicates fusions, so it runs the array program by default)."""
+    from afxntsm_jax._fast._xla import NO_DUPLICATION_EXTRA_OPTIONS
+
+    obj, x0, batch, vg, val = short_setup
+    assert obj.opts.scalarize is None
+    monkeypatch.setenv("XLA_FLAGS", f"--xla_backend_extra_options={NO_DUPLICATION_EXTRA_OPTIONS}")
+    scal = tuning.make_objective(obj.system, obj.space, dataclasses.replace(obj.opts, scalarize=None), obj.weights)
+    assert scal.opts.scalarize is True
+    x = {k: v + 0.1 for k, v in x0.items()}
+    (J, _), g = vg(obj, x, batch, jnp.asarray(0.0))
+    (Js, _), gs = vg(scal, x, batch, jnp.asarray(0.0))
+    assert_allclose(Js, J, rtol=1e-12, atol=0)
+    for k in g:
+        assert_allclose(gs[k], g[k], rtol=1e-10, atol=1e-14, err_msg=k)
 
 
 def test_failed_member_is_masked_and_penalised(short_setup):

@@ -46,6 +46,7 @@ field (SPEC §3); φ is an argument (traced), so it can be annealed without reco
 the exact law.
 """
 
+import dataclasses
 from typing import NamedTuple
 
 import equinox as eqx
@@ -54,7 +55,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import afxntsm_jax as afx
-from afxntsm_jax._fast import member_chunk
+from afxntsm_jax._fast import member_chunk, scalarize_vmapped
 from afxntsm_jax._numerics import safe_norm
 from afxntsm_jax._simulate import OK
 
@@ -308,6 +309,8 @@ def make_objective(system, space: GainSpace, opts: afx.SimOptions, weights: Weig
         raise ValueError(f"max_member_grad must be > 0, got {max_member_grad}")
     if not grad_floor >= 0:
         raise ValueError(f"grad_floor must be >= 0, got {grad_floor}")
+    if opts.scalarize is None:  # the vmapped rollouts scalarised where the process is set up for it
+        opts = dataclasses.replace(opts, scalarize=scalarize_vmapped())
     return Objective(system, space, opts, weights, outlier_factor, max_member_grad, grad_floor, objective, alpha)
 
 

@@ -27,7 +27,7 @@ import numpy as np
 from ._batch_minor import batch_minor_vmap
 from ._elementary import exp, log, sincos
 from ._scalarize import scalar_op_count, scalarize, split_entries
-from ._xla import CODEGEN_FLAGS, configure_xla_cpu, duplicate_fusions_for
+from ._xla import CODEGEN_FLAGS, configure_xla_cpu, duplicate_fusions_for, scalarize_vmapped
 
 #: Members per device from which `simulate_batch` scalarises the step by default (SimOptions.scalarize):
 #: 2.5× faster from 8 members (T = 1 s: 1.7 vs 4.4 ms); at 1 member as fast, at twice the compile time.
@@ -115,4 +115,4 @@ def batch_vmap(f, in_axes=0, *, per_device: int | None = None):
 
 __all__ = ["BATCH_MINOR_MIN", "BLOCK_L2_BYTES_PER_MEMBER", "CODEGEN_FLAGS", "SCALARIZE_MIN_BATCH", "batch_minor_vmap",
            "batch_vmap", "block_per_device", "compiler_options", "configure_xla_cpu", "duplicate_fusions_for", "exp", "l2_cache_bytes", "log",
-           "member_chunk", "scalar_op_count", "scalarize", "sincos", "split_entries"]
+           "member_chunk", "scalar_op_count", "scalarize", "scalarize_vmapped", "sincos", "split_entries"]

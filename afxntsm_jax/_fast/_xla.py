@@ -28,7 +28,13 @@ CODEGEN_FLAGS = {
 #: AFxNTSM 1.11×, AFONTSM 1.32×; the B = 64 gradient 1.7×, a step of `afxntsm tune --case paper2`
 #: 2.6×), but 6 planar links 0.65× and the UR5's compilation unbounded (over 10 min): for the
 #: scalarised 2-joint loops only (`duplicate_fusions_for`, the CLI's choice).
-NO_DUPLICATION_EXTRA_OPTIONS = "xla_cpu_use_multi_output_fusion=true"
+#: The mode also compiles without LLVM's loop unrolling (`xla_cpu_disable_loop_unrolling`): the
+#: scalarised programs' fused loops are SIMD loops over the members that unrolling only lengthens
+#: (session 28, 3 alternated process pairs, medians: 2-DOF forward compile 7.9 → 5.4 s, AFONTSM's
+#: 13.6 → 8.1 s, the B = 64 gradient's 19.5 → 10.7 s; warm the same or faster), while the array
+#: programs of larger arms need it (6 planar links 0.65×, the UR5 0.3×) and so does a batch-major
+#: `jax.vmap` of the array program (the tuner's step 1.26× slower; `scalarize_vmapped`).
+NO_DUPLICATION_EXTRA_OPTIONS = "xla_cpu_use_multi_output_fusion=true,xla_cpu_disable_loop_unrolling=true"
 NO_DUPLICATION_FLAGS = {"xla_disable_hlo_passes": "cpu_multi_output_fusion"}
 
 
@@ -39,6 +45,15 @@ def duplicate_fusions_for(joints: int | None, digital: bool = False) -> bool:
     it (True) otherwise, for the array programs (larger arms; a digital law's integer clock: the 2-DOF
     realistic problem's Monte Carlo 0.89× without)."""
     return joints != 2 or digital
+
+
+def scalarize_vmapped() -> bool | None:
+    """`SimOptions.scalarize` for a batch-major `jax.vmap` of rollouts (the tuning objective's): True in a
+    process configured without fusion duplication (the 2-joint mode, `configure_xla_cpu`), whose
+    scalarised programs compile and run faster (`afxntsm tune --case paper2`, 60 steps: 0.042 s per
+    step against 0.127 s for the array program, 33 s wall against 36 s); None (the array program)
+    otherwise, where the scalarised program compiles 2× longer for no gain at the tuner's batches."""
+    return True if NO_DUPLICATION_EXTRA_OPTIONS in os.environ.get("XLA_FLAGS", "") else None
 
 
 #: Most bytes the compilation cache (`cache_dir`) holds; the least recently used programs go first.
@@ -77,8 +92,8 @@ def configure_xla_cpu(one_device_per_core: bool = True, duplicate_fusions: bool 
     commands shard over all of them) in XLA_FLAGS. ``cache`` (default): compiled programs kept
     in `cache_dir()` between processes (JAX's persistent compilation cache), so that a second run
     of the same study skips XLA's compilation (the README's batch example: first call 6.6 → 3.0 s).
-    ``duplicate_fusions=False``: XLA's fusion without duplication (`NO_DUPLICATION_EXTRA_OPTIONS`),
-    for a process that simulates 2-joint arms under continuous control only (forward 1.1–1.3×,
+    ``duplicate_fusions=False``: XLA's fusion without duplication and loops without LLVM's unrolling
+    (`NO_DUPLICATION_EXTRA_OPTIONS`), for a process that simulates 2-joint arms under continuous control only (forward 1.1–1.3×,
     gradients 1.7–2.6× faster), never for larger arms or digital control (`duplicate_fusions_for`:
     the CLI chooses by the problem). None (default): the environment's AFXNTSM_DUPLICATE_FUSIONS
     (0 or 1) where set, else True.
