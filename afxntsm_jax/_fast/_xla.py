@@ -50,9 +50,10 @@ def duplicate_fusions_for(joints: int | None, digital: bool = False) -> bool:
 def scalarize_vmapped() -> bool | None:
     """`SimOptions.scalarize` for a batch-major `jax.vmap` of rollouts (the tuning objective's): True in a
     process configured without fusion duplication (the 2-joint mode, `configure_xla_cpu`), whose
-    scalarised programs compile and run faster (`afxntsm tune --case paper2`, 60 steps: 0.042 s per
-    step against 0.127 s for the array program, 33 s wall against 36 s); None (the array program)
-    otherwise, where the scalarised program compiles 2× longer for no gain at the tuner's batches."""
+    scalarised programs compile and run faster (`afxntsm tune --case paper2 --baselines none`: 0.043 s
+    per step against 0.126 s for the array program, 300 steps 57 s wall against 72 s); None (the array
+    program) otherwise (with LLVM's loop unrolling the scalarised objective compiled for so long that
+    `tune --steps 60` took 79 s against 36 s)."""
     return True if NO_DUPLICATION_EXTRA_OPTIONS in os.environ.get("XLA_FLAGS", "") else None
 
 
