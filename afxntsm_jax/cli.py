@@ -54,8 +54,8 @@ def duplicate_fusions(argv) -> bool | None:
         args = build_parser().parse_args(argv)
     except SystemExit:
         return None
-    joints, digital = problem_shape(args)
-    return duplicate_fusions_for(joints, digital or args.command == "study")
+    model, digital = problem_shape(args)
+    return duplicate_fusions_for(model, digital or args.command == "study")
 
 
 def run() -> int:

@@ -138,7 +138,7 @@ print(json.dumps({"first_s": first, "traj_steps_per_s": B * opts.n_steps / min(w
 
 
 #: The 2-DOF rows (forward, and the B = 64 gradient) in a process configured as the CLI configures one
-#: for a 2-joint arm (`configure_xla_cpu(duplicate_fusions=False)`, `duplicate_fusions_for`; JSON
+#: for the paper's 2-DOF arm (`configure_xla_cpu(duplicate_fusions=False)`, `duplicate_fusions_for`; JSON
 #: ``no_duplication``).
 TWO_JOINT_SCRIPT = """
 import json, sys
@@ -326,7 +326,7 @@ def main(argv=None):
     res["grad_agreement"] = gap
     res["grad_adjoint"] = "reverse mode through lax.scan of the scalarised RK4 step, one jax.checkpoint per step"
 
-    # --- the 2-DOF rows as the CLI runs a 2-joint arm: a process without fusion duplication ------------
+    # --- the 2-DOF rows as the CLI runs the paper's arm: a process without fusion duplication ------------
     two = _fresh_process(TWO_JOINT_SCRIPT, t1)
     g_detail, g = two.pop("grad")
     g_gap = max(float(np.max(np.abs(np.asarray(a) / b - 1))) for a, b in zip(g, grads["scalarised"]))

@@ -65,7 +65,7 @@ def test_parser_starts_no_jax_backend():
     (["montecarlo", "--problem", os.path.join(_EXAMPLES, "realistic_2dof.toml"), "--out", "x"], True),  # digital
     (["simulate", "--param", "actuation.sample_period=1e-3"], True),
     (["study", "actuation", "--out", "x"], True),
-    (["simulate", "--param", 'robot.model="planar"', "robot.links=2"], False),
+    (["simulate", "--param", 'robot.model="planar"', "robot.links=2"], True),  # a rigid-body recursion
     (["montecarlo", "--problem", os.path.join(_EXAMPLES, "robots/ur5.toml"), "--out", "x"], True),  # a URDF arm
     (["tune", "--problem", os.path.join(_EXAMPLES, "robots/ur5_tune.toml"), "--out", "x"], True),
     (["montecarlo", "--links", "3", "--out", "x"], True),
@@ -75,8 +75,8 @@ def test_parser_starts_no_jax_backend():
 ])
 def test_fusion_mode_chosen_by_the_arm(argv, dup, monkeypatch):
     """The console script sets XLA's fusion mode by the problem the flags describe, read before JAX
-    starts: no duplication for a 2-joint arm's continuous law (a scalarised step), duplication for
-    array programs (larger arms, digital control) and where the arm is unknown;
+    starts: no duplication for the paper's 2-DOF arm under a continuous law (a scalarised step),
+    duplication for the rigid-body arms, digital control and where the arm is unknown;
     AFXNTSM_DUPLICATE_FUSIONS, where set, decides instead."""
     from afxntsm_jax import cli
 

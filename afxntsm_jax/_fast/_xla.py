@@ -27,7 +27,7 @@ CODEGEN_FLAGS = {
 #: Measured on the AVX2 machine (session 21): the 2-DOF loops faster without duplication (B = 4096:
 #: AFxNTSM 1.11×, AFONTSM 1.32×; the B = 64 gradient 1.7×, a step of `afxntsm tune --case paper2`
 #: 2.6×), but 6 planar links 0.65× and the UR5's compilation unbounded (over 10 min): for the
-#: scalarised 2-joint loops only (`duplicate_fusions_for`, the CLI's choice).
+#: paper's scalarised 2-DOF loops only (`duplicate_fusions_for`, the CLI's choice).
 #: The mode also compiles without LLVM's loop unrolling (`xla_cpu_disable_loop_unrolling`): the
 #: scalarised programs' fused loops are SIMD loops over the members that unrolling only lengthens
 #: (session 28, 3 alternated process pairs, medians: 2-DOF forward compile 7.9 → 5.4 s, AFONTSM's
@@ -38,18 +38,21 @@ NO_DUPLICATION_EXTRA_OPTIONS = "xla_cpu_use_multi_output_fusion=true,xla_cpu_dis
 NO_DUPLICATION_FLAGS = {"xla_disable_hlo_passes": "cpu_multi_output_fusion"}
 
 
-def duplicate_fusions_for(joints: int | None, digital: bool = False) -> bool:
-    """The fusion mode for a process that simulates arms of ``joints`` joints (None: unknown or a
-    URDF arm), under ``digital`` control (a sample period or measurement noise): without duplication
-    (False) for a 2-joint arm's continuous law, whose step `scalarize` re-emits entry by entry; with
-    it (True) otherwise, for the array programs (larger arms; a digital law's integer clock: the 2-DOF
-    realistic problem's Monte Carlo 0.89× without)."""
-    return joints != 2 or digital
+def duplicate_fusions_for(model: str | None, digital: bool = False) -> bool:
+    """The fusion mode for a process that simulates arms of [robot] ``model`` (None: unknown), under
+    ``digital`` control (a sample period or measurement noise): without duplication (False) for the
+    paper's closed-form 2-DOF arm under a continuous law, whose step `scalarize` re-emits entry by
+    entry as SIMD loops over the members; with it (True) otherwise: the array programs (larger arms;
+    a digital law's integer clock: the 2-DOF realistic problem's Monte Carlo 0.89× without) and the
+    scalarised recursions of the rigid-body arms, whose loops over links LLVM's unrolling serves
+    (session 29, B = 4096, 2 planar links: 4.7e6 traj-steps/s with duplication, 3.6e6 without
+    duplication or unrolling, 5.2e6 without duplication but unrolled, at 22 s of compilation)."""
+    return model != "paper2dof" or digital
 
 
 def scalarize_vmapped() -> bool | None:
     """`SimOptions.scalarize` for a batch-major `jax.vmap` of rollouts (the tuning objective's): True in a
-    process configured without fusion duplication (the 2-joint mode, `configure_xla_cpu`), whose
+    process configured without fusion duplication (the paper arm's mode, `configure_xla_cpu`), whose
     scalarised programs compile and run faster (`afxntsm tune --case paper2 --baselines none`: 0.043 s
     per step against 0.126 s for the array program, 300 steps 57 s wall against 72 s); None (the array
     program) otherwise (with LLVM's loop unrolling the scalarised objective compiled for so long that
@@ -94,9 +97,9 @@ def configure_xla_cpu(one_device_per_core: bool = True, duplicate_fusions: bool 
     in `cache_dir()` between processes (JAX's persistent compilation cache), so that a second run
     of the same study skips XLA's compilation (the README's batch example: first call 6.6 → 3.0 s).
     ``duplicate_fusions=False``: XLA's fusion without duplication and loops without LLVM's unrolling
-    (`NO_DUPLICATION_EXTRA_OPTIONS`), for a process that simulates 2-joint arms under continuous control only (forward 1.1–1.3×,
-    gradients 1.7–2.6× faster), never for larger arms or digital control (`duplicate_fusions_for`:
-    the CLI chooses by the problem). None (default): the environment's AFXNTSM_DUPLICATE_FUSIONS
+    (`NO_DUPLICATION_EXTRA_OPTIONS`), for a process that simulates the paper's 2-DOF arm under
+    continuous control only (forward 1.1–1.3×, gradients 1.7–2.6× faster), never for rigid-body arms
+    or digital control (`duplicate_fusions_for`: the CLI chooses by the problem). None (default): the environment's AFXNTSM_DUPLICATE_FUSIONS
     (0 or 1) where set, else True.
 
     Must run before JAX starts its backend (before the first computation; importing jax or

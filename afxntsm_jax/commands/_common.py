@@ -157,14 +157,15 @@ def param_changes(items) -> dict:
     return changes
 
 
-def problem_shape(args, default_case="paper2") -> tuple[int | None, bool]:
-    """(joints, digital) of the problem a command's flags describe (--problem or --case, --param,
+def problem_shape(args, default_case="paper2") -> tuple[str | None, bool]:
+    """(model, digital) of the problem a command's flags describe (--problem or --case, --param,
     --links, --robot), read without JAX, so that the CLI can set XLA's flags by it before JAX starts
-    (`duplicate_fusions_for`). joints: None for a URDF arm, where --links and the problem disagree (the
-    commands differ in which wins) or where the problem cannot be read (the command reports why);
-    digital: a sample period or measurement noise in [actuation]."""
+    (`duplicate_fusions_for`). model: [robot] model ("paper2dof", "planar", "urdf"; --links 2 the
+    paper's arm, more the planar arm), None where --links and the problem disagree (the commands
+    differ in which wins) or where the problem cannot be read (the command reports why); digital: a
+    sample period or measurement noise in [actuation]."""
     if getattr(args, "robot", None):
-        return None, False
+        return "urdf", False
     try:
         doc = read_problem_file(getattr(args, "problem", None) or case_path(getattr(args, "case", None) or default_case))
         tables = {sec: dict(doc.get(sec, {})) for sec in ("robot", "actuation")}
@@ -181,5 +182,5 @@ def problem_shape(args, default_case="paper2") -> tuple[int | None, bool]:
     links = getattr(args, "links", None)
     if links is not None and links != joints:  # --links overrides a --case; a --problem or --param, in
         given = getattr(args, "problem", None) or getattr(args, "param", None)  # some commands only
-        joints = None if given else links
-    return joints, digital
+        model = None if given else "paper2dof" if links == 2 else "planar"
+    return model, digital
