@@ -165,7 +165,7 @@ def test_members_in_chunks_give_the_same_values_and_gradients(short_setup, monke
         assert_allclose(g1[k], g[k], rtol=1e-12, atol=1e-15, err_msg=k)
 
 
-def test_objective_scalarised_in_the_two_joint_mode_equals_the_array_program(short_setup, monkeypatch):
+def test_objective_scalarised_in_the_paper_arm_mode_equals_the_array_program(short_setup, monkeypatch):
     """In a process set up for the paper's 2-DOF arm (`configure_xla_cpu(duplicate_fusions=False)`) the
     objective's vmapped rollouts are scalarised (`scalarize_vmapped`): J and its gradient as the array
     program's (this process duplicates fusions, so it runs the array program by default)."""

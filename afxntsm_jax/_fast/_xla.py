@@ -99,8 +99,8 @@ def configure_xla_cpu(one_device_per_core: bool = True, duplicate_fusions: bool 
     ``duplicate_fusions=False``: XLA's fusion without duplication and loops without LLVM's unrolling
     (`NO_DUPLICATION_EXTRA_OPTIONS`), for a process that simulates the paper's 2-DOF arm under
     continuous control only (forward 1.1–1.3×, gradients 1.7–2.6× faster), never for rigid-body arms
-    or digital control (`duplicate_fusions_for`: the CLI chooses by the problem). None (default): the environment's AFXNTSM_DUPLICATE_FUSIONS
-    (0 or 1) where set, else True.
+    or digital control (`duplicate_fusions_for`: the CLI chooses by the problem). None (default):
+    the environment's AFXNTSM_DUPLICATE_FUSIONS (0 or 1) where set, else True.
 
     Must run before JAX starts its backend (before the first computation; importing jax or
     afxntsm_jax is fine): later, it warns that the flags take effect only in a new process.
