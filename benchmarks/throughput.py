@@ -100,6 +100,20 @@ def timed(fn, repeat=1):
     return first, best, out, compiled
 
 
+def paired(fwd, grad, pairs=7):
+    """(best forward s, best gradient s, median of the per-pair ratios gradient / forward) of warm
+    calls alternated pair by pair, so that the ratio compares the two programs within the same
+    stretch of the machine's speed, which drifts 30–50 % over minutes (session 29: the best of 5
+    calls of each gave the 2-DOF ratio as 2.58 in one harness run and 3.48 in the next)."""
+    f, g = [], []
+    for _ in range(pairs):
+        for fn, out in ((fwd, f), (grad, g)):
+            t = time.perf_counter()
+            jax.block_until_ready(fn())
+            out.append(time.perf_counter() - t)
+    return min(f), min(g), float(np.median(np.asarray(g) / np.asarray(f)))
+
+
 def robot_workloads(B, seed=0):
     """(key, batched system, q0s): 2-DOF AFONTSM (Case 2's loop), a 6-link planar arm and the 6-DOF
     URDF arm (examples/robots/ur5.toml), each AFxNTSM unless named, q0 within ±0.05 rad."""
@@ -192,12 +206,13 @@ def grad_rows(t1, programs=(("scalarised", True), ("array", False)), dt=1e-3):
         o = dataclasses.replace(opts, scalarize=scal)
         fwd = jax.jit(lambda g, o=o: loss(g, o))
         grad = jax.jit(jax.grad(lambda g, o=o: loss(g, o)))
-        _, f_warm, _, _ = timed(lambda: jax.block_until_ready(fwd(gains)), repeat=5)
-        _, g_warm, grads[program], g_compiled = timed(lambda: jax.block_until_ready(grad(gains)), repeat=5)
+        jax.block_until_ready(fwd(gains))
+        _, _, grads[program], g_compiled = timed(lambda: jax.block_until_ready(grad(gains)))
+        f_warm, g_warm, ratio = paired(lambda: fwd(gains), lambda: grad(gains))
         grads[program] = [np.asarray(g) for g in grads[program]]
-        detail[program] = {"forward_s": f_warm, "grad_s": g_warm, "compile_grad_s": g_compiled}
+        detail[program] = {"forward_s": f_warm, "grad_s": g_warm, "ratio": ratio, "compile_grad_s": g_compiled}
         log(f"grad B={B} ({len(names)} gains), {program} program: forward {f_warm:.3f} s, grad {g_warm:.3f} s, "
-            f"ratio {g_warm / f_warm:.2f}, grad compile {g_compiled:.1f} s")
+            f"ratio {ratio:.2f} (paired), grad compile {g_compiled:.1f} s")
     return detail, grads
 
 
@@ -320,7 +335,7 @@ def main(argv=None):
     if gap > 1e-6:  # rounding differences, grown over T = 10 s of a chattering loop (1e-12 at T = 1 s)
         raise SystemExit(f"the scalarised and array gradients disagree: {gap:.2e}")
     compile_s["grad_dup"] = detail["scalarised"]["compile_grad_s"]
-    res["grad_over_forward_dup"] = detail["scalarised"]["grad_s"] / detail["scalarised"]["forward_s"]
+    res["grad_over_forward_dup"] = detail["scalarised"]["ratio"]
     res["grad_array_over_forward"] = detail["array"]["grad_s"] / detail["scalarised"]["forward_s"]
     res["grad_detail"] = detail
     res["grad_agreement"] = gap
@@ -330,7 +345,7 @@ def main(argv=None):
     two = _fresh_process(TWO_JOINT_SCRIPT, t1)
     g_detail, g = two.pop("grad")
     g_gap = max(float(np.max(np.abs(np.asarray(a) / b - 1))) for a, b in zip(g, grads["scalarised"]))
-    res["grad_over_forward"] = g_detail["grad_s"] / g_detail["forward_s"]
+    res["grad_over_forward"] = g_detail["ratio"]
     compile_s["grad"] = g_detail["compile_grad_s"]
     res["no_duplication"] = {"grad_detail": g_detail, "grad_agreement": g_gap}
     log(f"grad B=64, duplicate_fusions=False: forward {g_detail['forward_s']:.3f} s, grad {g_detail['grad_s']:.3f} s, "
@@ -360,16 +375,17 @@ def main(argv=None):
 
     ugains = [jnp.asarray(getattr(system.controller, k)[0]) for k in names]
     fwd, grad = jax.jit(urdf_loss), jax.jit(jax.grad(urdf_loss))
-    _, f_warm, _, f_compiled = timed(lambda: jax.block_until_ready(fwd(ugains)), repeat=3)
-    _, g_warm, g, g_compiled = timed(lambda: jax.block_until_ready(grad(ugains)), repeat=3)
+    f_compiled = timed(lambda: jax.block_until_ready(fwd(ugains)))[3]
+    _, _, g, g_compiled = timed(lambda: jax.block_until_ready(grad(ugains)))
+    f_warm, g_warm, u_ratio = paired(lambda: fwd(ugains), lambda: grad(ugains), pairs=3)
     g_vmap = jax.jit(jax.grad(lambda gains: urdf_loss(gains, jax.vmap)))(ugains)  # the batch-major program
-    res["grad_over_forward_urdf6"] = g_warm / f_warm
+    res["grad_over_forward_urdf6"] = u_ratio
     g, g_vmap = np.asarray(g), np.asarray(g_vmap)
     res["grad_agreement_urdf6"] = float(np.max(np.abs(g - g_vmap)) / np.max(np.abs(g_vmap)))
     if res["grad_agreement_urdf6"] > 1e-8:
         raise SystemExit(f"the batch-minor and jax.vmap UR5 gradients disagree: {res['grad_agreement_urdf6']:.2e}")
     compile_s["grad_urdf6"] = g_compiled
-    log(f"grad B=64 urdf6 (T = {o.t1} s): forward {f_warm:.3f} s, grad {g_warm:.3f} s, ratio {g_warm / f_warm:.2f}, "
+    log(f"grad B=64 urdf6 (T = {o.t1} s): forward {f_warm:.3f} s, grad {g_warm:.3f} s, ratio {u_ratio:.2f} (paired), "
         f"compile {f_compiled:.1f} / {g_compiled:.1f} s; equal to jax.vmap's gradient to "
         f"{res['grad_agreement_urdf6']:.1e} (of the largest entry)")
 
