@@ -157,6 +157,11 @@ def param_changes(items) -> dict:
     return changes
 
 
+def links_robot(links: int) -> dict:
+    """The [robot] changes of --links N: the paper's closed-form arm for 2, the planar arm beyond."""
+    return {"robot.model": "paper2dof" if links == 2 else "planar", "robot.links": links}
+
+
 def problem_shape(args, default_case="paper2") -> tuple[str | None, bool]:
     """(model, digital) of the problem a command's flags describe (--problem or --case, --param,
     --links, --robot), read without JAX, so that the CLI can set XLA's flags by it before JAX starts
@@ -182,5 +187,5 @@ def problem_shape(args, default_case="paper2") -> tuple[str | None, bool]:
     links = getattr(args, "links", None)
     if links is not None and links != joints:  # --links overrides a --case; a --problem or --param, in
         given = getattr(args, "problem", None) or getattr(args, "param", None)  # some commands only
-        model = None if given else "paper2dof" if links == 2 else "planar"
+        model = None if given else links_robot(links)["robot.model"]
     return model, digital

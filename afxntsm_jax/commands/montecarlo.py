@@ -10,8 +10,8 @@ from afxntsm_jax._checks import is_finite_number
 from afxntsm_jax._io import check_output_path
 
 from ._common import (
-    add_out_option, add_problem_options, add_set_option, count, load_problem_args, natural, parse_sets, positive,
-    print_json,
+    add_out_option, add_problem_options, add_set_option, count, links_robot, load_problem_args, natural, parse_sets,
+    positive, print_json,
 )
 
 #: [run] keys of a config file (CLI flags override them) and their defaults.
@@ -102,8 +102,7 @@ def resolve(args):
     else:
         problem = load_problem_args(args)
         if args.links is not None and args.links != problem.n:
-            problem = problem.replace({"robot.model": "paper2dof" if args.links == 2 else "planar",
-                                       "robot.links": args.links})
+            problem = problem.replace(links_robot(args.links))
         config = problem.scenarios()
         run_opts = {k: problem.run[k] for k in ("n", "seed", "t_final", "dt", "epsilon", "chunk_size", "dtype")}
         run_opts.update(controller=problem.run["controllers"] or [problem.controller["name"]],

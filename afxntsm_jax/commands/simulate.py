@@ -11,8 +11,8 @@ from afxntsm_jax.plotting import figure_format
 from afxntsm_jax._problem import SCHEMA
 
 from ._common import (
-    add_problem_options, add_set_option, count, finite, load_problem_args, metrics_dict, parse_sets, positive,
-    print_json, vector,
+    add_problem_options, add_set_option, count, finite, links_robot, load_problem_args, metrics_dict, parse_sets,
+    positive, print_json, vector,
 )
 
 def add_parser(sub):
@@ -67,7 +67,7 @@ def problem(args):
         if args.links < 2:
             raise ValueError(f"--links must be >= 2, got {args.links}")
         if args.links != prob.n or (args.links > 2 and prob.robot["model"] == "paper2dof"):
-            changes.update({"robot.model": "paper2dof" if args.links == 2 else "planar", "robot.links": args.links})
+            changes.update(links_robot(args.links))
     if args.controller is not None:
         changes["controller.name"] = args.controller
     for flag, key in (("q0", "initial.q0"), ("dq0", "initial.dq0")):
