@@ -39,14 +39,15 @@ def _solve(M, b):
 
 
 def M_and_ddq(arm, q, dq, tau):
-    """(M(q), q̈ = M(q)⁻¹ (τ − ID(q, q̇, 0))), differentiated by autodiff (no rule)."""
-    M = arm.M(q)
+    """(M(q), q̈ = M(q)⁻¹ (τ − ID(q, q̇, 0))), differentiated by autodiff (no rule); M(q) on and
+    below its diagonal only (the arm's ``M_lower``: what `solve_small` reads)."""
+    M = arm.M_lower(q)
     return M, _solve(M, tau - arm.inverse_dynamics(q, dq, None))
 
 
 @jax.custom_jvp
 def forward_dynamics(arm, q, dq, tau):
-    """q̈ = M(q)⁻¹ (τ − ID(q, q̇, 0)) for an ``arm`` with ``M(q)`` and ``inverse_dynamics(q, q̇, q̈)``
+    """q̈ = M(q)⁻¹ (τ − ID(q, q̇, 0)) for an ``arm`` with ``M_lower(q)`` and ``inverse_dynamics(q, q̇, q̈)``
     (q̈ = None: zero), states (..., n); its derivative by the rule of the module docstring."""
     return M_and_ddq(arm, q, dq, tau)[1]
 

@@ -129,12 +129,17 @@ class NLinkArm(eqx.Module):
         Fn, Fx, Fy = (reverse_cumsum(f) for f in (fn, fx, fy))
         return Fn + Sx * Fx + Sy * Fy
 
-    def _M(self, q):
-        """Composite-rigid-body algorithm in the plane: Îᶜᵢ = Σ_{k≥i} Îₖ, Fᵢ = Îᶜᵢ Sᵢ,
-        M_ij = M_ji = Sⱼ · Fᵢ for j ≤ i (= ∂²T/∂q̇², tested)."""
+    def M_lower(self, q):
+        """M(q) on and below its diagonal by the composite-rigid-body algorithm in the plane:
+        Îᶜᵢ = Σ_{k≥i} Îₖ, Fᵢ = Îᶜᵢ Sᵢ, M_ij = Sⱼ · Fᵢ for j ≤ i (= ∂²T/∂q̇², tested), shape (..., n, n);
+        the entries above the diagonal are not M's. What the forward dynamics' solve reads (its
+        symmetric copy, `M`, cost 6 planar links 7 % of their speed)."""
         (Sx, Sy), inertia = self._spatial(q)
         Fn, Fx, Fy = _inertia_times([reverse_cumsum(x) for x in inertia], 1.0, Sx, Sy)
-        full = Fn[..., :, None] + Fx[..., :, None] * Sx[..., None, :] + Fy[..., :, None] * Sy[..., None, :]
+        return Fn[..., :, None] + Fx[..., :, None] * Sx[..., None, :] + Fy[..., :, None] * Sy[..., None, :]
+
+    def _M(self, q):
+        full = self.M_lower(q)  # mirrored
         lower = np.tril(np.ones((q.shape[-1],) * 2, dtype=bool))
         return jnp.where(lower, full, jnp.swapaxes(full, -1, -2))
 

@@ -78,7 +78,8 @@ UNROLL_MAX_N = 12
 
 
 def solve_small(A, b):
-    """A⁻¹ b for a small symmetric positive-definite A (n×n), batched over leading axes.
+    """A⁻¹ b for a small symmetric positive-definite A (n×n), batched over leading axes, reading
+    A on and below its diagonal only (the arms' ``M_lower``).
 
     n = 2 uses the closed-form inverse; n ≤ `UNROLL_MAX_N` an unrolled LDLᵀ factorisation
     (no square root) with forward and back substitution, as element-wise operations on the
@@ -88,12 +89,12 @@ def solve_small(A, b):
     """
     n = A.shape[-1]
     if n == 2:
-        (a, c), (_, d) = (jnp.unstack(row, axis=-1) for row in jnp.unstack(A, axis=-2))
+        (a, _), (c, d) = (jnp.unstack(row, axis=-1) for row in jnp.unstack(A, axis=-2))
         b0, b1 = jnp.unstack(b, axis=-1)
         det = a * d - c * c
         return jnp.stack([(d * b0 - c * b1) / det, (a * b1 - c * b0) / det], axis=-1)
     if n > UNROLL_MAX_N:
-        L = jnp.linalg.cholesky(A)
+        L = jnp.linalg.cholesky(A, symmetrize_input=False)
         return jsl.cho_solve((L, True), b)
     a = [jnp.unstack(row, axis=-1) for row in jnp.unstack(A, axis=-2)]  # lower triangle used
     L, D = [[None] * n for _ in range(n)], [None] * n

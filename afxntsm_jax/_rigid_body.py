@@ -306,13 +306,17 @@ class RigidBodyArm(eqx.Module):
         df = add(add(_crf(dV, Ia), times(sub(da, _crm(dV, a)))), add(_crf(dv, Iv), _crf(v, dIv)))
         return _dot6(S, F), _dot6(dS, F) + _dot6(S, cum(df, reverse=True))
 
-    def _crba(self, q):
-        """Composite-rigid-body algorithm (Featherstone 2008, Table 6.2) in base coordinates:
-        composite inertias Îᶜᵢ = Σ_{k≥i} Îₖ, Fᵢ = Îᶜᵢ Sᵢ, M_ij = M_ji = Sⱼ · Fᵢ for j ≤ i."""
+    def M_lower(self, q):
+        """M(q) on and below its diagonal by the composite-rigid-body algorithm (Featherstone 2008,
+        Table 6.2) in base coordinates: composite inertias Îᶜᵢ = Σ_{k≥i} Îₖ, Fᵢ = Îᶜᵢ Sᵢ,
+        M_ij = Sⱼ · Fᵢ for j ≤ i; the entries above the diagonal are not M's (as `NLinkArm.M_lower`)."""
         S, (m, h, I_O) = self._spatial(q)
         comp = (reverse_cumsum(m, -1), _cumsum(h, reverse=True), reverse_cumsum(I_O, -3))
         F = _inertia_times(comp, S)
-        full = jnp.einsum("...ik,...jk->...ij", F[0], S[0]) + jnp.einsum("...ik,...jk->...ij", F[1], S[1])
+        return jnp.einsum("...ik,...jk->...ij", F[0], S[0]) + jnp.einsum("...ik,...jk->...ij", F[1], S[1])
+
+    def _crba(self, q):
+        full = self.M_lower(q)  # mirrored
         lower = jnp.tril(full)
         return lower + jnp.swapaxes(jnp.tril(full, -1), -1, -2)
 

@@ -1,6 +1,7 @@
 """Gradient-safe numerics: finite value and gradient at 0 (SPEC §3)."""
 
 import jax
+import numpy as np
 import jax.numpy as jnp
 import pytest
 from conftest import assert_allclose
@@ -63,3 +64,14 @@ def test_solve_small_matches_linalg():
     assert_allclose(nm.solve_small(A, b), jnp.linalg.solve(A, b[..., None])[..., 0], rtol=1e-13, atol=0)
     A3 = jnp.eye(3) * 2 + 0.1
     assert_allclose(nm.solve_small(A3, jnp.ones(3)), jnp.linalg.solve(A3, jnp.ones(3)), rtol=1e-13, atol=0)
+
+
+@pytest.mark.parametrize("n", [2, 6, nm.UNROLL_MAX_N + 1])  # closed form, LDLᵀ, Cholesky
+def test_solve_small_reads_the_lower_triangle_only(n):
+    """The arms pass M(q) on and below its diagonal only (`M_lower`): entries above it are ignored."""
+    rng = np.random.default_rng(n)
+    X = rng.normal(size=(n, n))
+    A = X @ X.T + n * np.eye(n)
+    b = rng.normal(size=n)
+    garbage = np.tril(A) + np.triu(rng.normal(size=(n, n)) * 1e3, 1)
+    assert_allclose(nm.solve_small(jnp.asarray(garbage), jnp.asarray(b)), np.linalg.solve(A, b), rtol=1e-12, atol=0)

@@ -6,7 +6,8 @@ them. These versions are plain element-wise arithmetic that XLA fuses and
 vectorises: Cody–Waite reduction by π/2 and the fdlibm/Cephes minimax kernels
 (sin/cos), Cody–Waite by ln 2 and a Taylor kernel (exp), and the fdlibm kernel on
 the mantissa obtained by bit manipulation (log). Each result is "materialised"
-(`_materialise`; exp's last step is a divide already) so that XLA computes it once rather than
+(`_materialise`; exp's last step is a divide already; sin/cos their two polynomials, before the
+quadrant's selects) so that XLA computes it once rather than
 once per consumer: a divide, which XLA will not duplicate (without it the loops run 2.6× slower;
 cheaper barriers, a one-term reduce or a size-1 reduce-window, are simplified away before fusion).
 
@@ -122,13 +123,17 @@ def _sincos(x):
     hz = 0.5 * z
     w = 1 - hz
     cos_r = w + (((1 - w) - hz) + z * z * _horner(z, _COS[dt]))
+    # the two kernels materialised, not the results: XLA fuses each output with its own copy of
+    # what it reads, so that materialised s and c each evaluated both polynomials (6 planar links
+    # 1.045×, the 2-DOF loop 1.04×; the quadrant's selects are cheap to copy)
+    sin_r, cos_r = _materialise(x, sin_r, cos_r)
     quadrant = k - 4 * jnp.floor(k * 0.25)  # k mod 4, in {0, 1, 2, 3}
     odd = (quadrant == 1) | (quadrant == 3)
     s = jnp.where(odd, cos_r, sin_r)
     c = jnp.where(odd, sin_r, cos_r)
     s = jnp.where(quadrant >= 2, -s, s)
     c = jnp.where((quadrant == 1) | (quadrant == 2), -c, c)
-    return _materialise(x, s, c)  # NaN for non-finite x, through r
+    return s, c  # NaN for non-finite x, through r
 
 
 sincos_p = _primitive("afx_sincos", _sincos, lambda x, sc, dx: [sc[1] * dx, -sc[0] * dx], n_out=2)
