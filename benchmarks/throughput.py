@@ -5,8 +5,8 @@
 Workload: Case 2 (AFxNTSM, fault gain 0.7 on joint 2), q0 uniform within
 ±0.5 rad of the paper's, t_f uniform in [1, 5] s, RK4, dt = 1e-3, T = 10 s
 (``--quick``: T = 1 s). Reported as trajectory-steps per second (B·N / wall
-time of the best of several warm calls, 3–5 for JAX, 3 for NumPy, 2 for scipy: the shared
-machine's speed varies by up to 2× from one second to the next) and as ratios; compile
+time of the best of `WARM_CALLS` warm calls for every B = 4096 row, JAX's and NumPy's, 5 at B ≤ 256,
+2 for scipy: the shared machine's speed varies by up to 2× from one second to the next) and as ratios; compile
 times are JAX's own trace, lowering and XLA-compile events of the first call. Before
 measuring, the harness checks that all three implementations agree on the RMS (1e-6
 relative, float64), and that the gradient of the scalarised and of the array program agree.
@@ -50,6 +50,12 @@ from afxntsm_jax._fast import batch_vmap  # noqa: E402
 from tuning import TUNED  # noqa: E402
 
 from . import numpy_closed_loop as npcl  # noqa: E402
+
+
+#: Warm calls of each B = 4096 throughput row, the best reported: within one process the same program's
+#: calls spread over 1.15–1.40e6 traj-steps/s (6 planar links, 16 calls, session 30), so that the best
+#: of 2 (the robot rows until then) reported the machine's moment as much as the program.
+WARM_CALLS = 5
 
 
 def log(*a):
@@ -175,9 +181,9 @@ def forward_rows(t1):
     opts, out = afx.SimOptions(t1=t1), {}
     q0, dq0, t_f = workload(4096)
     _, system, q0s = next(w for w in robot_workloads(4096) if w[0] == "afontsm")
-    for row, run, repeat in (("jax_f64_B4096", jax_batch(q0, dq0, t_f, opts, jnp.float64), 3),
-                             ("jax_f64_B4096_afontsm", robot_batch(system, q0s, opts), 2)):
-        _, warm, r, compiled = timed(run, repeat=repeat)
+    for row, run in (("jax_f64_B4096", jax_batch(q0, dq0, t_f, opts, jnp.float64)),
+                     ("jax_f64_B4096_afontsm", robot_batch(system, q0s, opts))):
+        _, warm, r, compiled = timed(run, repeat=WARM_CALLS)
         out[row] = (4096 * opts.n_steps / warm, compiled, np.asarray(r.metrics.rms).tolist())
     return out
 
@@ -305,7 +311,7 @@ def main(argv=None):
         for name, dtype in (("f64", jnp.float64), ("f32", jnp.float32)):
             if B == 4096:  # its compile time measured afresh (B = 256 may have compiled the same block)
                 jax.clear_caches()
-            first, warm, out, compiled = timed(jax_batch(q0, dq0, t_f, opts, dtype), repeat=5 if B < 4096 else 3)
+            first, warm, out, compiled = timed(jax_batch(q0, dq0, t_f, opts, dtype), repeat=5 if B < 4096 else WARM_CALLS)
             sps[f"jax_{name}_B{B}"] = B * N / warm
             rms[f"jax_{name}_B{B}"] = np.asarray(out.metrics.rms)
             if B == 4096 and name == "f64":
@@ -315,7 +321,7 @@ def main(argv=None):
 
     # --- other robots and controllers (issue 18): B = 4096, f64 -----------------------------------
     for key, system, q0s in robot_workloads(4096):
-        first, warm, out, compiled = timed(robot_batch(system, q0s, opts), repeat=2)
+        first, warm, out, compiled = timed(robot_batch(system, q0s, opts), repeat=WARM_CALLS)
         sps[f"jax_f64_B4096_{key}"] = 4096 * N / warm
         rms[f"jax_f64_B4096_{key}"] = np.asarray(out.metrics.rms)
         compile_s[f"forward_{key}"] = compiled
@@ -324,7 +330,7 @@ def main(argv=None):
     # --- NumPy RK4 vectorised over the batch ------------------------------------------------------
     q0, dq0, t_f = workload(4096)
     n_np = min(N, 1000)  # NumPy's cost per step is constant: time 1 s of simulated time
-    _, np_s, _, _ = timed(lambda: npcl.simulate_rk4(q0, dq0, t_f, t1=n_np * dt, dt=dt), repeat=2)  # best of 3
+    _, np_s, _, _ = timed(lambda: npcl.simulate_rk4(q0, dq0, t_f, t1=n_np * dt, dt=dt), repeat=WARM_CALLS)
     sps["numpy_f64_B4096"] = 4096 * n_np / np_s
     log(f"numpy B=4096: {np_s:.2f} s for {n_np} steps, {sps['numpy_f64_B4096']:.3g} traj-steps/s")
 
