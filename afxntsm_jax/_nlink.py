@@ -132,8 +132,8 @@ class NLinkArm(eqx.Module):
     def M_lower(self, q):
         """M(q) on and below its diagonal by the composite-rigid-body algorithm in the plane:
         Îᶜᵢ = Σ_{k≥i} Îₖ, Fᵢ = Îᶜᵢ Sᵢ, M_ij = Sⱼ · Fᵢ for j ≤ i (= ∂²T/∂q̇², tested), shape (..., n, n);
-        the entries above the diagonal are not M's. What the forward dynamics' solve reads (its
-        symmetric copy, `M`, cost 6 planar links 7 % of their speed)."""
+        the entries above the diagonal are not M's. What the forward dynamics' solve reads (the
+        symmetric `M` evaluates both triangles' expressions in every entry)."""
         (Sx, Sy), inertia = self._spatial(q)
         Fn, Fx, Fy = _inertia_times([reverse_cumsum(x) for x in inertia], 1.0, Sx, Sy)
         return Fn[..., :, None] + Fx[..., :, None] * Sx[..., None, :] + Fy[..., :, None] * Sy[..., None, :]

@@ -5,8 +5,8 @@
 Workload: Case 2 (AFxNTSM, fault gain 0.7 on joint 2), q0 uniform within
 ±0.5 rad of the paper's, t_f uniform in [1, 5] s, RK4, dt = 1e-3, T = 10 s
 (``--quick``: T = 1 s). Reported as trajectory-steps per second (B·N / wall
-time of the best of `WARM_CALLS` warm calls for every B = 4096 row, JAX's and NumPy's, 5 at B ≤ 256,
-2 for scipy: the shared machine's speed varies by up to 2× from one second to the next) and as ratios; compile
+time of the best of `WARM_CALLS` warm calls, JAX's and NumPy's, 2 for scipy: the shared machine's
+speed varies by up to 2× from one second to the next) and as ratios; compile
 times are JAX's own trace, lowering and XLA-compile events of the first call. Before
 measuring, the harness checks that all three implementations agree on the RMS (1e-6
 relative, float64), and that the gradient of the scalarised and of the array program agree.
@@ -52,7 +52,7 @@ from tuning import TUNED  # noqa: E402
 from . import numpy_closed_loop as npcl  # noqa: E402
 
 
-#: Warm calls of each B = 4096 throughput row, the best reported: within one process the same program's
+#: Warm calls of each throughput row, the best reported: within one process the same program's
 #: calls spread over 1.15–1.40e6 traj-steps/s (6 planar links, 16 calls, session 30), so that the best
 #: of 2 (the robot rows until then) reported the machine's moment as much as the program.
 WARM_CALLS = 5
@@ -311,7 +311,7 @@ def main(argv=None):
         for name, dtype in (("f64", jnp.float64), ("f32", jnp.float32)):
             if B == 4096:  # its compile time measured afresh (B = 256 may have compiled the same block)
                 jax.clear_caches()
-            first, warm, out, compiled = timed(jax_batch(q0, dq0, t_f, opts, dtype), repeat=5 if B < 4096 else WARM_CALLS)
+            first, warm, out, compiled = timed(jax_batch(q0, dq0, t_f, opts, dtype), repeat=WARM_CALLS)
             sps[f"jax_{name}_B{B}"] = B * N / warm
             rms[f"jax_{name}_B{B}"] = np.asarray(out.metrics.rms)
             if B == 4096 and name == "f64":

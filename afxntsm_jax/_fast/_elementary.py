@@ -124,8 +124,8 @@ def _sincos(x):
     w = 1 - hz
     cos_r = w + (((1 - w) - hz) + z * z * _horner(z, _COS[dt]))
     # the two kernels materialised, not the results: XLA fuses each output with its own copy of
-    # what it reads, so that materialised s and c each evaluated both polynomials (6 planar links
-    # 1.045×, the 2-DOF loop 1.04×; the quadrant's selects are cheap to copy)
+    # what it reads, so that materialised s and c each evaluated both polynomials (the quadrant's
+    # selects are cheap to copy; the same bits)
     sin_r, cos_r = _materialise(x, sin_r, cos_r)
     quadrant = k - 4 * jnp.floor(k * 0.25)  # k mod 4, in {0, 1, 2, 3}
     odd = (quadrant == 1) | (quadrant == 3)
