@@ -1,4 +1,4 @@
-"""Forward dynamics of an n-joint arm with its analytical derivative (eq. 1).
+"""Forward dynamics of an n-joint arm with its analytical derivative (eq. 1), and C(q, q̇) from M.
 
 q̈ = FD(p, q, q̇, τ) = M(q)⁻¹ (τ − ID(q, q̇, 0)), with p the arm's parameters, M the CRBA and ID
 the RNEA of the arm. Differentiating the identity ID(p, q, q̇, FD(p, q, q̇, τ)) = τ gives
@@ -31,6 +31,16 @@ from ._numerics import solve_small
 
 #: Names (`jax.ad_checkpoint.checkpoint_name`) of the values a rematerialised reverse pass stores.
 SAVED = ("fd_M", "fd_ddq")
+
+
+def coriolis_matrix(M, q, dq):
+    """C(q, q̇)_ij = Σ_k Γ_ijk q̇_k from the Christoffel symbols of the inertia matrix function ``M``,
+    Γ_ijk = ½ (∂M_ij/∂q_k + ∂M_ik/∂q_j − ∂M_jk/∂q_i) (so Ṁ − 2C is skew), batched over leading axes."""
+    def one(q, dq):
+        dM = jax.jacfwd(M)(q)  # dM[i, j, k] = ∂M_ij/∂q_k
+        return 0.5 * (dM @ dq + jnp.einsum("ikj,k->ij", dM, dq) - jnp.einsum("jki,k->ij", dM, dq))
+
+    return jnp.vectorize(one, signature="(n),(n)->(n,n)")(q, dq)
 
 
 def _solve(M, b):

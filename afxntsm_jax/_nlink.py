@@ -30,8 +30,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._checks import array_field, check, positive
-from ._dynamics import forward_dynamics
-from ._numerics import reverse_cumsum
+from ._dynamics import coriolis_matrix, forward_dynamics
+from ._numerics import mirror_lower, reverse_cumsum
 
 _PER_LINK = ("m", "l", "r", "J")
 
@@ -138,27 +138,15 @@ class NLinkArm(eqx.Module):
         Fn, Fx, Fy = _inertia_times([reverse_cumsum(x) for x in inertia], 1.0, Sx, Sy)
         return Fn[..., :, None] + Fx[..., :, None] * Sx[..., None, :] + Fy[..., :, None] * Sy[..., None, :]
 
-    def _M(self, q):
-        full = self.M_lower(q)  # mirrored
-        lower = np.tril(np.ones((q.shape[-1],) * 2, dtype=bool))
-        return jnp.where(lower, full, jnp.swapaxes(full, -1, -2))
-
-    def _C(self, q, dq):
-        dM = jax.jacfwd(self._M)(q)  # dM[i, j, k] = ∂M_ij/∂q_k
-        Mdot = dM @ dq  # Σ_k ∂M_ij/∂q_k q̇_k
-        b = jnp.einsum("ikj,k->ij", dM, dq)  # Σ_k ∂M_ik/∂q_j q̇_k
-        c = jnp.einsum("jki,k->ij", dM, dq)  # Σ_k ∂M_jk/∂q_i q̇_k
-        return 0.5 * (Mdot + b - c)
-
     # --- the TwoLinkArm interface ----------------------------------------------------------
 
     def M(self, q):
         """Inertia matrix M(q) = ∂²T/∂q̇² (CRBA), shape (..., n, n), symmetric positive definite."""
-        return self._M(q)
+        return mirror_lower(self.M_lower(q))
 
     def C(self, q, dq):
         """Coriolis matrix C(q, q̇) from the Christoffel symbols of M (Ṁ − 2C is skew), (..., n, n)."""
-        return jnp.vectorize(self._C, signature="(n),(n)->(n,n)")(q, dq)
+        return coriolis_matrix(self.M, q, dq)
 
     def Cqdot(self, q, dq):
         """C(q, q̇) q̇ = Ṁ q̇ − ∂T/∂q (RNEA without gravity), shape (..., n)."""

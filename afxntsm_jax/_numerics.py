@@ -15,6 +15,11 @@ def reverse_cumsum(x, axis=-1):
     return jnp.flip(jnp.cumsum(jnp.flip(x, axis), axis=axis), axis)
 
 
+def mirror_lower(A):
+    """The symmetric matrix with A's entries on and below its diagonal (the arms' ``M_lower``)."""
+    return jnp.tril(A) + jnp.swapaxes(jnp.tril(A, -1), -1, -2)
+
+
 def safe_log_abs(x, grad_floor=0.0):
     """(log max(|x|, x_min), x ≠ 0): the log shared by every power of x.
 

@@ -55,8 +55,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._checks import check, is_concrete
-from ._dynamics import forward_dynamics, joint_tangents, jvp_in_moving
-from ._numerics import reverse_cumsum
+from ._dynamics import coriolis_matrix, forward_dynamics, joint_tangents, jvp_in_moving
+from ._numerics import mirror_lower, reverse_cumsum
 
 JOINT_TYPES = ("revolute", "prismatic")
 
@@ -315,27 +315,15 @@ class RigidBodyArm(eqx.Module):
         F = _inertia_times(comp, S)
         return jnp.einsum("...ik,...jk->...ij", F[0], S[0]) + jnp.einsum("...ik,...jk->...ij", F[1], S[1])
 
-    def _crba(self, q):
-        full = self.M_lower(q)  # mirrored
-        lower = jnp.tril(full)
-        return lower + jnp.swapaxes(jnp.tril(full, -1), -1, -2)
-
-    def _C(self, q, dq):
-        dM = jax.jacfwd(self._crba)(q)  # dM[i, j, k] = ∂M_ij/∂q_k
-        Mdot = dM @ dq
-        b = jnp.einsum("ikj,k->ij", dM, dq)
-        c = jnp.einsum("jki,k->ij", dM, dq)
-        return 0.5 * (Mdot + b - c)
-
     # --- the TwoLinkArm interface ----------------------------------------------------------
 
     def M(self, q):
         """Inertia matrix M(q) by CRBA, shape (..., n, n), symmetric positive definite."""
-        return self._crba(q)
+        return mirror_lower(self.M_lower(q))
 
     def C(self, q, dq):
         """Coriolis matrix C(q, q̇) from the Christoffel symbols of M (Ṁ − 2C is skew), (..., n, n)."""
-        return jnp.vectorize(self._C, signature="(n),(n)->(n,n)")(q, dq)
+        return coriolis_matrix(self.M, q, dq)
 
     def Cqdot(self, q, dq):
         """C(q, q̇) q̇ = RNEA(q, q̇, 0) − G(q) (one RNEA pass without gravity), shape (..., n)."""
