@@ -7,8 +7,8 @@ vectorises: Cody–Waite reduction by π/2 and the fdlibm/Cephes minimax kernels
 (sin/cos), Cody–Waite by ln 2 and a Taylor kernel (exp), and the fdlibm kernel on
 the mantissa obtained by bit manipulation (log). Each result is "materialised"
 (`_materialise`; exp's last step is a divide already; sin/cos their two polynomials, before the
-quadrant's selects) so that XLA computes it once rather than
-once per consumer: a divide, which XLA will not duplicate (without it the loops run 2.6× slower;
+quadrant's selects, and for several angles per member the results as well) so that XLA computes it
+once rather than once per consumer: a divide, which XLA will not duplicate (without it the loops run 2.6× slower;
 cheaper barriers, a one-term reduce or a size-1 reduce-window, are simplified away before fusion).
 
 Accuracy (tests/test_elementary.py): float64 sin/cos within 1.2e-16 absolute of
@@ -133,6 +133,8 @@ def _sincos(x):
     c = jnp.where(odd, sin_r, cos_r)
     s = jnp.where(quadrant >= 2, -s, s)
     c = jnp.where((quadrant == 1) | (quadrant == 2), -c, c)
+    if x.ndim >= 2:  # several angles per member (a batch-minor (n, B) array): the results materialised
+        s, c = _materialise(x, s, c)  # too, else XLA copies the selects into every fusion that reads them
     return s, c  # NaN for non-finite x, through r
 
 

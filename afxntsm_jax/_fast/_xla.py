@@ -11,10 +11,20 @@ import warnings
 #: - every while loop (the time-stepping `lax.scan`) whose iteration touches < 1 GiB compiled
 #:   as one kernel (XLA's small-while-loop hoisting, default threshold 1 KiB): the thunk
 #:   runtime otherwise dispatches each of the step's hundreds of fused loops separately, at
-#:   0.25–0.85 µs apiece, which bound the B = 64 gradient (3.3× faster with it).
+#:   0.25–0.85 µs apiece, which bound the B = 64 gradient (3.3× faster with it);
+#: - LLVM's loop vectorizer interleaving every vectorised loop as far as the registers allow (its
+#:   cost model's register bound; by default only loops cheaper than 20, `-small-loop-cost`, an LLVM
+#:   option that XLA passes on, process-wide): a fused loop over the members then runs two or more
+#:   independent chains of vector operations, where one chain of a long fusion (a polynomial
+#:   kernel) kept the core waiting on its latency. Session 31, AVX2, B = 4096, two processes, one
+#:   per setting, called alternately (ABBA, 8–10 calls each, median ratios): 6 planar links 1.025×
+#:   at a cost bound of 500 and as fast as two vectors forced at 100 000, 2-DOF AFxNTSM 1.065×
+#:   (no duplication), AFONTSM 1.04× (no duplication); two vectors forced everywhere
+#:   (`-force-vector-interleave=2`): 6 planar links 1.04× faster than the bound of 500, 2-DOF
+#:   AFxNTSM 1.10×, but AFONTSM 0.91× (registers spilled); four: 6 planar links 0.74–0.97×.
 CODEGEN_FLAGS = {
     "xla_cpu_prefer_vector_width": "512",
-    "xla_backend_extra_options": f"xla_cpu_small_while_loop_byte_threshold={2**30}",
+    "xla_backend_extra_options": f"xla_cpu_small_while_loop_byte_threshold={2**30},-small-loop-cost=100000",
 }
 
 #: `configure_xla_cpu(duplicate_fusions=False)`: XLA's loop fusion without copying a producer into
