@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import equinox as eqx
 
 from ._checks import array_field, check, in_unit_interval, positive
-from ._controllers import AbstractController, ControlOutput, _bound, adaptation_rates, computed_torque
+from ._controllers import AbstractController, ControlOutput, _bound, adaptation_rates
 from ._fractional import FractionalOperator, _count
 from ._numerics import abs_pow, safe_log_abs, sign
 
@@ -81,9 +81,8 @@ class AFONTSM(AbstractController):
         s = de + self.k1 * integral
         K = _bound(z.xi_hat, q, dq)
         v = self.k1 * derivative + self.k_s * s + K * sign(s, self.phi)
-        u = computed_torque(nominal, q, dq, ddqd - v)
         dxi = adaptation_rates(s, q, dq, (self.lambda1, self.lambda2, self.lambda3))  # eq. 32
-        return ControlOutput(u, AFONTSMState(dxi, self.filter_rate(z.x, w)), s)
+        return ControlOutput.computed_torque(nominal, q, dq, ddqd - v, AFONTSMState(dxi, self.filter_rate(z.x, w)), s)
 
     def xi_hat(self, z):
         return z.xi_hat

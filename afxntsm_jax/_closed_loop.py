@@ -69,8 +69,8 @@ class ClosedLoop(eqx.Module):
 
     def control(self, t, q, dq, z) -> ControlOutput:
         """The control law at (t, q, q̇, z) with the reference at t: (u, ż, s), ż as arrays."""
-        u, dz, s = self.controller(t, q, dq, z, self.reference(t), self.nominal)
-        return ControlOutput(u, materialise(dz, z), s)
+        u, dz, s, _ = self.controller(t, q, dq, z, self.reference(t), self.nominal)
+        return ControlOutput(u, materialise(dz, z), s)  # held: q̈_ref is of the sampled state
 
     def evaluate(self, t, y, held: ControlOutput | None = None, noise=None, modal=False):
         """Returns (dy/dt, Outputs) at (t, y): eq. 1 closed by the control law.
@@ -84,10 +84,10 @@ class ClosedLoop(eqx.Module):
         ref = self.reference(t)
         if held is None:
             qm, dqm = (q, dq) if noise is None else (q + noise[0], dq + noise[1])
-            u, dz, s = self.controller(t, qm, dqm, z, ref, self.nominal)
+            u, dz, s, ddq_ref = self.controller(t, qm, dqm, z, ref, self.nominal)
             dz = dz if modal else materialise(dz, z)
         else:
-            u, dz, s = held
+            u, dz, s, ddq_ref = held
         act = self.actuation
         saturated = jnp.zeros_like(u) if act is None else act.saturated(u)
         overshoot = jnp.zeros_like(u) if act is None else act.overshoot(u)
@@ -96,8 +96,10 @@ class ClosedLoop(eqx.Module):
         if act is not None:
             tau = tau - act.friction(dq)
         ddq = self.plant.forward_dynamics(q, dq, tau)
-        # Ξ̃ = q̈ − q̈_d − M0⁻¹u − Ω = q̈ − M0⁻¹(u − C0 q̇ − G0) (eq. 7): the nominal model's q̈ under u.
-        xi_tilde = ddq - self.nominal.forward_dynamics(q, dq, u)
+        # Ξ̃ = q̈ − q̈_d − M0⁻¹u − Ω = q̈ − M0⁻¹(u − C0 q̇ − G0) (eq. 7): the nominal model's q̈ under u,
+        # which is the law's q̈_ref where u is its computed torque at (q, q̇) as applied (no solve).
+        as_applied = held is None and noise is None and act is None and ddq_ref is not None
+        xi_tilde = ddq - (ddq_ref if as_applied else self.nominal.forward_dynamics(q, dq, u))
         xi = self.controller.xi_bound().astype(q.dtype)
         margin = xi[0] + xi[1] * safe_norm(q) + xi[2] * jnp.sum(dq * dq) - safe_norm(xi_tilde)
         out = Outputs(ref[0], q - ref[0], s, u, self.controller.xi_hat(z).astype(q.dtype), margin, saturated,

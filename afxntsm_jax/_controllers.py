@@ -26,6 +26,14 @@ class ControlOutput(NamedTuple):
     u: jnp.ndarray  # (n,) joint torques, N·m
     dz: object  # controller-state derivative, same pytree as z
     s: jnp.ndarray  # (n,) sliding variable
+    #: (n,) q̈_ref where u = computed_torque(nominal, q, q̇, q̈_ref), else None: the nominal model's
+    #: q̈ under u, so that the closed loop's Ξ̃ (eq. 7) needs no solve with M0.
+    ddq_ref: jnp.ndarray | None = None
+
+    @classmethod
+    def computed_torque(cls, nominal, q, dq, ddq_ref, dz, s):
+        """The output of a law u = `computed_torque`(nominal, q, q̇, q̈_ref), q̈_ref kept."""
+        return cls(computed_torque(nominal, q, dq, ddq_ref), dz, s, ddq_ref)
 
 
 class AbstractController(eqx.Module):
@@ -107,13 +115,14 @@ class AbstractFixedTimeSMC(AbstractController):
 
     def law(self, K, phi, q, dq, ref, nominal):
         """u = −M0 (Ω + θ1 Π ė + θ2 η2 |e|^{η2−1} ė + K sign(s)
-        + γ1 sig^{γ10}(s) + γ2 sig^{γ20}(s)) (eqs. 17–19 and 31); returns (u, s)."""
+        + γ1 sig^{γ10}(s) + γ2 sig^{γ20}(s)) (eqs. 17–19 and 31) as u = `computed_torque`(nominal, q,
+        q̇, q̈_ref); returns (q̈_ref, s)."""
         qd, dqd, ddqd = ref
         s, ds_minus_dde = self.surface(q - qd, dq - dqd, self.grad_floor)
         la = safe_log_abs(s, self.grad_floor)  # one log|s| for both powers
         powers = self.gamma1 * abs_pow(s, self.gamma10, la) + self.gamma2 * abs_pow(s, self.gamma20, la)
         v = ds_minus_dde + K * sign(s, phi) + powers * jnp.sign(s)
-        return computed_torque(nominal, q, dq, ddqd - v), s
+        return ddqd - v, s
 
 
 class FxNTSM(AbstractFixedTimeSMC):
@@ -133,8 +142,8 @@ class FxNTSM(AbstractFixedTimeSMC):
         return jnp.zeros(0)
 
     def __call__(self, t, q, dq, z, ref, nominal):
-        u, s = self.law(_bound(self.xi_bound(), q, dq), self.phi, q, dq, ref, nominal)
-        return ControlOutput(u, z, s)
+        ddq_ref, s = self.law(_bound(self.xi_bound(), q, dq), self.phi, q, dq, ref, nominal)
+        return ControlOutput.computed_torque(nominal, q, dq, ddq_ref, z, s)
 
     def xi_hat(self, z):
         return self.xi_bound()
@@ -165,8 +174,9 @@ class AFxNTSM(AbstractFixedTimeSMC):
         return jnp.zeros(3)
 
     def __call__(self, t, q, dq, z, ref, nominal):
-        u, s = self.law(_bound(z, q, dq), self.phi, q, dq, ref, nominal)
-        return ControlOutput(u, adaptation_rates(s, q, dq, (self.lambda1, self.lambda2, self.lambda3)), s)
+        ddq_ref, s = self.law(_bound(z, q, dq), self.phi, q, dq, ref, nominal)
+        dz = adaptation_rates(s, q, dq, (self.lambda1, self.lambda2, self.lambda3))
+        return ControlOutput.computed_torque(nominal, q, dq, ddq_ref, dz, s)
 
     def xi_hat(self, z):
         return z
@@ -209,7 +219,7 @@ class NTSM(AbstractController):
         s = de + self.theta1 * p1 * e
         K = _bound(self.xi_bound(), q, dq)
         v = self.theta1 * self.eta1 * p1 * de + K * sign(s, self.phi) + self.gamma1 * abs_pow(s, self.gamma10) * jnp.sign(s)
-        return ControlOutput(computed_torque(nominal, q, dq, ddqd - v), z, s)
+        return ControlOutput.computed_torque(nominal, q, dq, ddqd - v, z, s)
 
     def xi_hat(self, z):
         return self.xi_bound()
@@ -237,5 +247,5 @@ class CTC(AbstractController):
     def __call__(self, t, q, dq, z, ref, nominal):
         qd, dqd, ddqd = ref
         e, de = q - qd, dq - dqd
-        u = computed_torque(nominal, q, dq, ddqd - self.Kd * de - self.Kp * e)
-        return ControlOutput(u, z, de + (self.Kp / self.Kd) * e)
+        ddq_ref = ddqd - self.Kd * de - self.Kp * e
+        return ControlOutput.computed_torque(nominal, q, dq, ddq_ref, z, de + (self.Kp / self.Kd) * e)

@@ -50,7 +50,7 @@ def test_alpha_one_is_the_terminal_sliding_mode():
     q, dq = jnp.array([0.9, 1.6]), jnp.array([0.4, -0.2])
     z = afx.AFONTSMState(jnp.array([0.1, 0.2, 0.05]), jnp.full((2, c.n_modes + 1), 0.37))
     ref = system.reference(t)
-    u, dz, s = eqx.filter_jit(c)(t, q, dq, z, ref, system.nominal)
+    u, dz, s, _ = eqx.filter_jit(c)(t, q, dq, z, ref, system.nominal)
     qd, dqd, ddqd = ref
     e, de = q - qd, dq - dqd
     s_hand = de + 6.0 * np.abs(e) ** 0.8 * np.sign(e)

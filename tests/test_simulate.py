@@ -339,3 +339,40 @@ def test_chunks_share_one_program(monkeypatch):
     for name, a, b in zip(afx.Metrics._fields, chunked.metrics, whole.metrics):
         assert_allclose(a, b, rtol=1e-12, atol=1e-15, err_msg=name)
     batch._compiled_rollout_batch.cache_clear()
+
+
+class _WithoutReference(afx.AbstractController):
+    """A controller's law returned without its q̈_ref (as a user's law may): Ξ̃ by the solve."""
+
+    law: afx.AbstractController
+
+    def init_state(self, n):
+        return self.law.init_state(n)
+
+    def __call__(self, t, q, dq, z, ref, nominal):
+        return afx.ControlOutput(*self.law(t, q, dq, z, ref, nominal)[:3])
+
+    def xi_hat(self, z):
+        return self.law.xi_hat(z)
+
+    def xi_bound(self):
+        return self.law.xi_bound()
+
+
+@pytest.mark.parametrize("name", ["afxntsm", "fxntsm", "afontsm", "ntsm", "ctc"])
+def test_xi_tilde_from_the_laws_reference_acceleration(name):
+    """Ξ̃ = q̈ − M0⁻¹(u − C0 q̇ − G0) (eq. 7) of the ideal loop taken as q̈ − q̈_ref, the law's u being
+    `computed_torque`(nominal, q, q̇, q̈_ref): the Assumption-1 margin equals the nominal model's
+    solve to 1e-12 relative (the paper's arm and 3 planar links, off the reference)."""
+    for system in (afx.paper_system(2, controller=afx.make_controller(name)),
+                   afx.nlink_system(3, controller=afx.make_controller(name))):
+        n = system.n
+        q = jnp.linspace(0.3, -0.4, n) + jnp.asarray(afx.nlink_q0(n) if n > 2 else afx.PAPER_Q0)
+        y = (q, jnp.linspace(-0.5, 0.7, n), system.controller.init_state(n))
+        out = system.controller(0.3, y[0], y[1], y[2], system.reference(0.3), system.nominal)
+        assert out.ddq_ref is not None
+        assert_allclose(out.u, afx.computed_torque(system.nominal, y[0], y[1], out.ddq_ref), rtol=0, atol=0)
+        by_solve = eqx.tree_at(lambda s: s.controller, system, _WithoutReference(system.controller))
+        (dy, o), (dy_s, o_s) = system.evaluate(0.3, y), by_solve.evaluate(0.3, y)
+        assert_allclose(o.a1_margin, o_s.a1_margin, rtol=1e-12, atol=1e-12 * abs(float(o_s.a1_margin)))
+        assert_allclose(dy[1], dy_s[1], rtol=0, atol=0)

@@ -344,16 +344,18 @@ def split_entries(tree):
     return flat, rebuild
 
 
-def scalarize(f, max_ops: int = 12_000, otherwise=None):
+def scalarize(f, max_ops: int = 8_000, otherwise=None):
     """``f`` re-emitted entry by entry (see the module docstring); same signature and results.
 
     If that would take more than ``max_ops`` scalar operations (large systems:
     many joints, fractional-order states), the array program of ``otherwise`` (default ``f``,
     a function with the same results) is used instead: the unrolled program would cost more in
     compile time than it saves.
-    (The RK4 step of the two-link FxNTSM/AFxNTSM loop with its metrics is ≈ 7 800
-    operations; AFONTSM's, with 46 fractional states and its filter weights computed once per
-    rollout (`AbstractController.prepared`), ≈ 6 300; three links ≈ 27 000.)
+    (Counted on the RK4 step with its metrics: the two-link AFxNTSM loop ≈ 2 700 operations,
+    AFONTSM's, with 46 fractional states and its filter weights computed once per rollout
+    (`AbstractController.prepared`), ≈ 5 800; planar arms of 3, 4, 5, 6 links ≈ 5 500, 7 400,
+    9 300, 11 400. From 5 links the batch-minor array program is the faster: 6 links scalarised
+    ran at 0.74–0.86× of it, with 54–80 s of compilation.)
     A custom JVP inside ``f`` keeps its rule (`_custom_jvp_call`) and counts towards ``max_ops`` as
     its primal does; a custom VJP is inlined (its primal differentiated).
     """
