@@ -354,8 +354,8 @@ def scalarize(f, max_ops: int = 8_000, otherwise=None):
     (Counted on the RK4 step with its metrics: the two-link AFxNTSM loop ≈ 2 700 operations,
     AFONTSM's, with 46 fractional states and its filter weights computed once per rollout
     (`AbstractController.prepared`), ≈ 5 800; planar arms of 3, 4, 5, 6 links ≈ 5 500, 7 400,
-    9 300, 11 400. From 5 links the batch-minor array program is the faster: 6 links scalarised
-    ran at 0.74–0.86× of it, with 54–80 s of compilation.)
+    9 300, 11 400, 3 links under AFONTSM ≈ 9 900. From 5 links the batch-minor array program is
+    the faster: 6 links scalarised ran at 0.74–0.86× of it, with 54–80 s of compilation.)
     A custom JVP inside ``f`` keeps its rule (`_custom_jvp_call`) and counts towards ``max_ops`` as
     its primal does; a custom VJP is inlined (its primal differentiated).
     """
