@@ -82,7 +82,8 @@ class AFONTSM(AbstractController):
         K = _bound(z.xi_hat, q, dq)
         v = self.k1 * derivative + self.k_s * s + K * sign(s, self.phi)
         dxi = adaptation_rates(s, q, dq, (self.lambda1, self.lambda2, self.lambda3))  # eq. 32
-        return ControlOutput.computed_torque(nominal, q, dq, ddqd - v, AFONTSMState(dxi, self.filter_rate(z.x, w)), s)
+        dz = AFONTSMState(dxi, self.filter_rate(z.x, w))
+        return ControlOutput.computed_torque(nominal, q, dq, ddqd - v, dz, s)
 
     def xi_hat(self, z):
         return z.xi_hat
