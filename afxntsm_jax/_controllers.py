@@ -113,7 +113,7 @@ class AbstractFixedTimeSMC(AbstractController):
     def surface(self) -> FixedTimeSurface:
         return FixedTimeSurface(self.theta1, self.theta2, self.eta1, self.eta2)
 
-    def law(self, K, phi, q, dq, ref, nominal):
+    def law(self, K, phi, q, dq, ref):
         """u = −M0 (Ω + θ1 Π ė + θ2 η2 |e|^{η2−1} ė + K sign(s)
         + γ1 sig^{γ10}(s) + γ2 sig^{γ20}(s)) (eqs. 17–19 and 31) as u = `computed_torque`(nominal, q,
         q̇, q̈_ref); returns (q̈_ref, s)."""
@@ -142,7 +142,7 @@ class FxNTSM(AbstractFixedTimeSMC):
         return jnp.zeros(0)
 
     def __call__(self, t, q, dq, z, ref, nominal):
-        ddq_ref, s = self.law(_bound(self.xi_bound(), q, dq), self.phi, q, dq, ref, nominal)
+        ddq_ref, s = self.law(_bound(self.xi_bound(), q, dq), self.phi, q, dq, ref)
         return ControlOutput.computed_torque(nominal, q, dq, ddq_ref, z, s)
 
     def xi_hat(self, z):
@@ -174,7 +174,7 @@ class AFxNTSM(AbstractFixedTimeSMC):
         return jnp.zeros(3)
 
     def __call__(self, t, q, dq, z, ref, nominal):
-        ddq_ref, s = self.law(_bound(z, q, dq), self.phi, q, dq, ref, nominal)
+        ddq_ref, s = self.law(_bound(z, q, dq), self.phi, q, dq, ref)
         dz = adaptation_rates(s, q, dq, (self.lambda1, self.lambda2, self.lambda3))
         return ControlOutput.computed_torque(nominal, q, dq, ddq_ref, dz, s)
 
